@@ -1,0 +1,142 @@
+"""DBC database generated from :data:`protocol.frames.FRAMES`.
+
+The DBC is a *view* of the definition for candump/cantools/SavvyCAN users:
+one message per frame and node (SYNC and NMT once), signals in SI units for
+a given :class:`DriveScaling`.  ``protocol/canarm.dbc`` is the committed
+output for the default deployment (nodes 1 and 2); regenerate it with
+``python -m protocol.dbc`` and a test keeps it byte-identical to
+:func:`dbc_text`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Final
+
+from cantools.database.can import Database, Message, Node
+from cantools.database.can import Signal as DbcSignal
+from cantools.database.conversion import BaseConversion
+
+from .frames import FRAMES, NODE_ID_MAX, NODE_ID_MIN, FrameDef, Signal
+from .scaling import DriveScaling
+
+__all__ = ["DBC_PATH", "CONTROLLER", "drive_name", "message_name", "build_database",
+           "dbc_text", "write_dbc"]
+
+#: The packaged DBC for the default deployment (nodes 1, 2; default scaling).
+DBC_PATH: Final = Path(__file__).with_name("canarm.dbc")
+
+CONTROLLER: Final = "controller"
+DEFAULT_NODES: Final = (1, 2)
+
+# frames the controller produces; every other frame is sent by a drive
+_FROM_CONTROLLER: Final = frozenset({"NMT", "SYNC", "RPDO1"})
+
+
+def drive_name(node: int) -> str:
+    return f"drive{node}"
+
+
+def message_name(frame: FrameDef, node: int = 0) -> str:
+    """DBC message name: 'SYNC', 'NMT', or e.g. 'RPDO1_node1'."""
+    return f"{frame.name}_node{node}" if frame.per_node else frame.name
+
+
+def _signal_comment(sig: Signal) -> str:
+    where = f"0x{sig.index:04X} " if sig.index is not None else ""
+    return f"{where}{sig.comment}".strip()
+
+
+def _tidy(x: float) -> float:
+    # 32767 * 0.1 is 3276.7000000000003 in binary; 15 significant digits is
+    # all a float can promise and keeps the DBC limits readable
+    return x if isinstance(x, int) else float(f"{x:.15g}")
+
+
+def _dbc_signal(sig: Signal, start_bit: int, scaling: DriveScaling,
+                receivers: list[str]) -> DbcSignal:
+    scale = sig.si_scale(scaling)
+    if scale == 1:
+        scale = 1  # an int keeps the DBC factor "1", not "1.0"
+    choices = ({int(m): m.name for m in sig.choices}
+               if sig.choices is not None else None)
+    conversion = BaseConversion.factory(scale=scale, offset=0, choices=choices,
+                                        is_float=False)
+    lo, hi = sig.minimum, sig.maximum
+    if sig.allowed is not None:
+        lo, hi = sig.allowed.start, sig.allowed.stop - 1
+    return DbcSignal(
+        name=sig.name,
+        start=start_bit,
+        length=sig.bits,
+        byte_order="little_endian",
+        is_signed=sig.is_signed,
+        conversion=conversion,
+        minimum=_tidy(lo * scale),
+        maximum=_tidy(hi * scale),
+        unit=sig.unit or None,
+        comment=_signal_comment(sig) or None,
+        receivers=receivers,
+    )
+
+
+def _message(frame: FrameDef, node: int, drive_nodes: Sequence[int],
+             scaling: DriveScaling) -> Message:
+    if frame.name in _FROM_CONTROLLER:
+        sender = CONTROLLER
+        receivers = ([drive_name(node)] if frame.per_node
+                     else [drive_name(n) for n in drive_nodes])
+    else:
+        sender, receivers = drive_name(node), [CONTROLLER]
+    signals = [
+        _dbc_signal(sig, 8 * offset, scaling, receivers)
+        for sig, offset in zip(frame.signals, frame.offsets)
+    ]
+    return Message(
+        frame_id=frame.cob_id(node),
+        name=message_name(frame, node),
+        length=frame.length,
+        signals=signals,
+        senders=[sender],
+        comment=frame.comment or None,
+        is_extended_frame=False,
+    )
+
+
+def build_database(nodes: Sequence[int] = DEFAULT_NODES,
+                   scaling: DriveScaling = DriveScaling()) -> Database:
+    """cantools database of the protocol for drives ``nodes``."""
+    drive_nodes = sorted(set(nodes))
+    if not drive_nodes or any(not NODE_ID_MIN <= n <= NODE_ID_MAX for n in drive_nodes):
+        raise ValueError(f"nodes must be ids in {NODE_ID_MIN}..{NODE_ID_MAX}, got {nodes!r}")
+    messages = []
+    for frame in FRAMES:
+        for node in (drive_nodes if frame.per_node else [0]):
+            messages.append(_message(frame, node, drive_nodes, scaling))
+    messages.sort(key=lambda m: m.frame_id)
+    dbc_nodes = [Node(CONTROLLER, comment="canarm adaptive computed-torque controller")]
+    dbc_nodes += [Node(drive_name(n), comment=f"CiA 402 drive, CANopen node {n}")
+                  for n in drive_nodes]
+    return Database(messages=messages, nodes=dbc_nodes, version="")
+
+
+def dbc_text(nodes: Sequence[int] = DEFAULT_NODES,
+             scaling: DriveScaling = DriveScaling()) -> str:
+    """The DBC file contents; deterministic for given arguments."""
+    return build_database(nodes, scaling).as_dbc_string()
+
+
+def write_dbc(path: str | Path = DBC_PATH, nodes: Sequence[int] = DEFAULT_NODES,
+              scaling: DriveScaling = DriveScaling()) -> Path:
+    """Write the DBC to ``path`` (default: the packaged file) and return it."""
+    out = Path(path)
+    # newline="" keeps the text byte-identical to dbc_text() on every OS
+    with out.open("w", encoding="utf-8", newline="") as fh:
+        fh.write(dbc_text(nodes, scaling))
+    return out
+
+
+if __name__ == "__main__":  # python -m protocol.dbc [path]
+    print(write_dbc(sys.argv[1] if len(sys.argv) > 1 else DBC_PATH))
