@@ -1,0 +1,68 @@
+"""Desired joint trajectories with analytic velocity and acceleration."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+
+class Sine(NamedTuple):
+    """One term ``amplitude * sin(omega t + phase)``."""
+
+    amplitude_rad: float
+    omega_radps: float
+    phase_rad: float = 0.0
+
+
+class Desired(NamedTuple):
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    acceleration: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class SumOfSines:
+    """Per joint: ``offset + sum_i A_i sin(w_i t + phi_i)``; derivatives in closed form."""
+
+    offsets_rad: tuple[float, ...]
+    terms: tuple[tuple[Sine, ...], ...]
+
+    def __post_init__(self) -> None:
+        if len(self.offsets_rad) != len(self.terms):
+            raise ValueError(f"{len(self.offsets_rad)} offsets for {len(self.terms)} joints")
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.offsets_rad)
+
+    def __call__(self, t_s: float) -> Desired:
+        pos = []
+        vel = []
+        acc = []
+        for offset, terms in zip(self.offsets_rad, self.terms):
+            p = offset
+            v = 0.0
+            a = 0.0
+            for amp, w, phase in terms:
+                arg = w * t_s + phase
+                s = math.sin(arg)
+                p += amp * s
+                v += amp * w * math.cos(arg)
+                a -= amp * w * w * s
+            pos.append(p)
+            vel.append(v)
+            acc.append(a)
+        return Desired(tuple(pos), tuple(vel), tuple(acc))
+
+
+def paper_trajectory(a: Sequence[float], b: Sequence[float]) -> SumOfSines:
+    """Eq. (45): theta1d = a1 + b1 (sin t + sin 2t), theta2d = a2 + b2 (cos 4t + cos 6t)."""
+    half_pi = 0.5 * math.pi
+    return SumOfSines(
+        offsets_rad=(float(a[0]), float(a[1])),
+        terms=(
+            (Sine(b[0], 1.0), Sine(b[0], 2.0)),
+            (Sine(b[1], 4.0, half_pi), Sine(b[1], 6.0, half_pi)),
+        ),
+    )

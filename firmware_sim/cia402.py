@@ -1,0 +1,73 @@
+"""The drive's CiA 402 power state machine, as a transition table.
+
+The table lists the device-control transitions of CiA 402 (IEC 61800-7-201, figure "state
+machine"), numbered as the profile numbers them; a (state, command) pair not in the table
+leaves the state unchanged, as a drive ignores a command that is not allowed in its state.
+Fault reset acts on the rising edge of controlword bit 7 only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Final
+
+from protocol.cia402 import CW_FAULT_RESET, Command, PowerState, decode_command, statusword_for
+
+S = PowerState
+C = Command
+
+#: (state, command) -> (next state, CiA 402 transition number)
+TRANSITIONS: Final[dict[tuple[PowerState, Command], tuple[PowerState, int]]] = {
+    (S.SWITCH_ON_DISABLED, C.SHUTDOWN): (S.READY_TO_SWITCH_ON, 2),
+    (S.READY_TO_SWITCH_ON, C.SWITCH_ON): (S.SWITCHED_ON, 3),
+    (S.SWITCHED_ON, C.ENABLE_OPERATION): (S.OPERATION_ENABLED, 4),
+    (S.OPERATION_ENABLED, C.DISABLE_OPERATION): (S.SWITCHED_ON, 5),
+    (S.SWITCHED_ON, C.SHUTDOWN): (S.READY_TO_SWITCH_ON, 6),
+    (S.READY_TO_SWITCH_ON, C.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 7),
+    (S.READY_TO_SWITCH_ON, C.QUICK_STOP): (S.SWITCH_ON_DISABLED, 7),
+    (S.OPERATION_ENABLED, C.SHUTDOWN): (S.READY_TO_SWITCH_ON, 8),
+    (S.OPERATION_ENABLED, C.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 9),
+    (S.SWITCHED_ON, C.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 10),
+    (S.SWITCHED_ON, C.QUICK_STOP): (S.SWITCH_ON_DISABLED, 10),
+    (S.OPERATION_ENABLED, C.QUICK_STOP): (S.QUICK_STOP_ACTIVE, 11),
+    (S.QUICK_STOP_ACTIVE, C.DISABLE_VOLTAGE): (S.SWITCH_ON_DISABLED, 12),
+    (S.FAULT, C.FAULT_RESET): (S.SWITCH_ON_DISABLED, 15),
+}
+
+@dataclass
+class PowerStateMachine:
+    """One drive's state; `command` applies a controlword, `fault` the drive's own faults."""
+
+    state: PowerState = PowerState.SWITCH_ON_DISABLED  # transitions 0-1 happen at power-up
+    _last_controlword: int = field(default=0, repr=False)
+
+    def command(self, controlword: int) -> int | None:
+        """Apply a received controlword; returns the transition number taken, if any."""
+        rising_reset = bool(controlword & CW_FAULT_RESET) and not self._last_controlword & CW_FAULT_RESET
+        self._last_controlword = controlword
+        cmd = decode_command(controlword, self.state)
+        if cmd is Command.FAULT_RESET and not rising_reset:
+            return None
+        step = TRANSITIONS.get((self.state, cmd))
+        if step is None:
+            return None
+        self.state = step[0]
+        return step[1]
+
+    def fault(self) -> None:
+        """Transition 13 then 14: the fault reaction (torque off) completes at once."""
+        self.state = PowerState.FAULT
+
+    @property
+    def torque_enabled(self) -> bool:
+        """Torque only in Operation enabled; quick stop and fault reactions are "torque off"
+        (the configurable ramp reactions belong to the drive-safety work)."""
+        return self.state is PowerState.OPERATION_ENABLED
+
+    @property
+    def statusword(self) -> int:
+        return _STATUSWORD[self.state]
+
+
+#: The statusword a drive reports in each state (bit 12: the cyclic target torque is followed).
+_STATUSWORD: Final = {st: statusword_for(st, follows_command=st is PowerState.OPERATION_ENABLED) for st in PowerState}

@@ -1,0 +1,37 @@
+"""The simulated drives on a python-can bus: frames in → `DriveSimulator.handle`, its frames out."""
+
+from __future__ import annotations
+
+import can
+
+from .drive import DriveSimulator
+
+
+class SimBusNode:
+    """Wires a `DriveSimulator` to a python-can bus (the simulator's hardware side)."""
+
+    def __init__(self, bus: can.BusABC, sim: DriveSimulator, channel_name: str | None = None) -> None:
+        self.bus = bus
+        self.sim = sim
+        self.channel_name = channel_name
+        self.tx = 0
+        self.rx = 0
+        sim.send = self._send
+
+    def _send(self, arbitration_id: int, data: bytes, timestamp: float) -> None:
+        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                                  timestamp=timestamp, channel=self.channel_name))
+        self.tx += 1
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Handle every frame already received (waiting up to ``timeout_s`` for the first)."""
+        n = 0
+        recv = self.bus.recv
+        handle = self.sim.handle
+        msg = recv(timeout_s)
+        while msg is not None:
+            handle(msg.arbitration_id, msg.data, msg.timestamp)
+            n += 1
+            msg = recv(0.0)
+        self.rx += n
+        return n

@@ -1,0 +1,68 @@
+"""The true arm the simulated drives move: eq. (41) integrated with fixed-step RK4.
+
+Coulomb friction.  The paper's ``k sgn(qd)`` is discontinuous at zero velocity: a fixed-step
+integrator then chatters around qd = 0 (the sign flips every substep) and the step size, not
+the physics, decides the motion.  The plant uses the regularized model
+``k tanh(qd / w_s)`` with a small smoothing velocity ``w_s`` (``plant.coulomb_smoothing_radps``,
+default 5 mrad/s): the right-hand side is smooth and Lipschitz, so RK4 converges and never
+blows up, and above a few w_s it equals the paper's model to within exp(-2 w/w_s).  It is
+stiff near zero velocity (time constant about w_s M / k); the default substep count keeps
+RK4 well inside its stability region there (checked in tests against a much finer step).
+The controller's model keeps the exact ``sgn``, as the paper's does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+from controller.models import ArmModel
+
+State = tuple[float, ...]  # (q_1..q_n, qd_1..qd_n)
+
+
+@dataclass
+class ArmPlant:
+    """Explicit state plus true parameters; `step` advances by ``dt_s`` under constant torque."""
+
+    model: ArmModel
+    parameters: list[float]
+    position: Sequence[float]
+    velocity: Sequence[float]
+    coulomb_smoothing_radps: float = 5e-3
+    max_substep_s: float = 2.5e-4
+    t_s: float = field(default=0.0)
+
+    def set_parameter(self, name: str, value: float) -> None:
+        """A change of the true arm (payload picked up, friction drift)."""
+        self.parameters[self.model.parameter_names.index(name)] = float(value)
+
+    def acceleration(self, q: Sequence[float], qd: Sequence[float], tau: Sequence[float]) -> Sequence[float]:
+        """Forward dynamics of (41): qdd = M^-1 (tau - Q)."""
+        return self.model.forward_dynamics(self.parameters, q, qd, tau, self.coulomb_smoothing_radps)
+
+    def step(self, tau: Sequence[float], dt_s: float) -> None:
+        """Advance by dt_s in equal RK4 substeps no longer than ``max_substep_s``."""
+        if dt_s <= 0.0:
+            return
+        n = max(1, -int(-dt_s // self.max_substep_s))  # ceil without float surprises
+        h = dt_s / n
+        q, qd = self.position, self.velocity
+        acc = self.acceleration
+        half = 0.5 * h
+        sixth = h / 6.0
+        for _ in range(n):
+            a1 = acc(q, qd, tau)
+            q2 = [x + half * v for x, v in zip(q, qd)]
+            v2 = [v + half * a for v, a in zip(qd, a1)]
+            a2 = acc(q2, v2, tau)
+            q3 = [x + half * v for x, v in zip(q, v2)]
+            v3 = [v + half * a for v, a in zip(qd, a2)]
+            a3 = acc(q3, v3, tau)
+            q4 = [x + h * v for x, v in zip(q, v3)]
+            v4 = [v + h * a for v, a in zip(qd, a3)]
+            a4 = acc(q4, v4, tau)
+            q = [x + sixth * (k1 + 2.0 * (k2 + k3) + k4) for x, k1, k2, k3, k4 in zip(q, qd, v2, v3, v4)]
+            qd = [v + sixth * (k1 + 2.0 * (k2 + k3) + k4) for v, k1, k2, k3, k4 in zip(qd, a1, a2, a3, a4)]
+        self.position, self.velocity = q, qd
+        self.t_s += dt_s
