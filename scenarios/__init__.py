@@ -1,0 +1,1 @@
+"""The packaged scenarios (installed as ``canarm.scenarios``): ``canarm run NAME`` finds them by name."""
