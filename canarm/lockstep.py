@@ -57,6 +57,7 @@ class RunResult:
     resets: int = 0
     wall_s: float = 0.0
     status: str = "completed"
+    mass_matrix_not_pd: bool = False
     error: str | None = None
     bus_frames: dict[str, int] = field(default_factory=dict)
     bus_frame_lengths: dict[tuple[str, int], int] = field(default_factory=dict)
@@ -227,6 +228,7 @@ def run_lockstep(
         prog.update(n_cycles * period)
     except NotPositiveDefiniteError as exc:
         result.status = "failed"
+        result.mass_matrix_not_pd = True
         result.error = f"M^ not positive definite at cycle {result.cycles_done}: {exc}"
     except RunError as exc:
         result.status = "failed"
@@ -254,7 +256,7 @@ def run_lockstep(
     result.bus_frames = master.frame_counts()
     result.bus_frame_lengths = dict(master.tx + master.rx)
     result.rx_errors = {"controller": dict(master.rx_errors), "drives": sim.rx_errors}
-    result.bus_time_s = master.tx["SYNC"] * period
+    result.bus_time_s = result.bus_frames.get("SYNC", 0) * period
     result.drive_states = [st.value for st in sim.states]
     result.plant_events = sim.applied_events
     return result
