@@ -183,7 +183,7 @@ def run_lockstep(
         while k < n_cycles:
             t_bus = c * period
             master.send_sync(t_bus)
-            node.poll()
+            node.poll_until_sync()
             master.poll()
             if k < 0:
                 if master.all_enabled:  # this feedback is the trajectory's t = 0

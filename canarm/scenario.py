@@ -121,10 +121,17 @@ def _bool(key: str, v: Any, _s: Mapping) -> bool:
     return v
 
 
+def _n_joints(s: Mapping) -> int:
+    model = s["arm"]["model"]
+    if model not in MODELS:
+        raise _fail("arm.model", "one of " + ", ".join(MODELS), model)
+    return MODELS[model].n_joints
+
+
 def _per_joint(item: Callable) -> Callable:
     """A number per joint; a single number is used for every joint."""
     def check(key: str, v: Any, s: Mapping) -> list:
-        n = len(s["bus"]["nodes"])
+        n = _n_joints(s)
         if not isinstance(v, list):
             v = [v] * n
         if len(v) != n:
@@ -134,8 +141,9 @@ def _per_joint(item: Callable) -> Callable:
 
 
 def _nodes(key: str, v: Any, _s: Mapping) -> list[int]:
-    if not isinstance(v, list) or not v:
-        raise _fail(key, "a list of node ids (1..127), one per joint", v)
+    n = _n_joints(_s)
+    if not isinstance(v, list) or len(v) != n:
+        raise _fail(key, f"a list of {n} node ids (1..127), one per joint of the {_s['arm']['model']} arm", v)
     ids = [_number(1, 127, integer=True)(f"{key}[{i}]", x, _s) for i, x in enumerate(v)]
     if len(set(ids)) != len(ids):
         raise _fail(key, "distinct node ids", v)
@@ -168,7 +176,7 @@ def _bounds(key: str, v: Any, s: Mapping) -> list[float]:
 
 
 def _sines(key: str, v: Any, s: Mapping) -> list[list[dict]]:
-    n = len(s["bus"]["nodes"])
+    n = _n_joints(s)
     if not isinstance(v, list) or len(v) != n:
         raise _fail(key, f"a list of {n} lists of {{amplitude_rad, omega_radps, phase_rad}}", v)
     out = []
@@ -279,11 +287,6 @@ def _cross_checks(s: dict) -> None:
         raise ScenarioError(
             f"drive.max_torque_Nm: {d['max_torque_Nm']:g} Nm does not fit the i16 per-mille target torque "
             f"of a {d['rated_torque_Nm']:g} Nm rated drive (max {d['rated_torque_Nm'] * 32.767:g} Nm)"
-        )
-    if len(s["bus"]["nodes"]) != MODELS[s["arm"]["model"]].n_joints:
-        raise ScenarioError(
-            f"bus.nodes: the {s['arm']['model']} arm has {MODELS[s['arm']['model']].n_joints} joints, "
-            f"got {len(s['bus']['nodes'])} node ids"
         )
     if s["trajectory"]["kind"] == "sines" and not any(s["trajectory"]["sines"]):
         raise ScenarioError("trajectory.sines: kind 'sines' needs at least one term")

@@ -19,6 +19,7 @@ While no drive of the arm has been enabled the holding brakes keep the arm where
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -51,26 +52,26 @@ class Drive:
     active_torque_raw: int = 0
     last_statusword_sent: int = -1
 
+    def __post_init__(self) -> None:
+        # Saturation on the wire's integer scale: the largest per-mille value within max torque.
+        self._max_raw = math.floor(self.max_torque_Nm / self.scaling.torque_step_Nm + 1e-9)
+        self._Nm_per_raw = self.scaling.torque_step_Nm
+
     def on_sync(self) -> None:
         """Latch → active (synchronous RPDO), saturation, torque only when enabled."""
         cmd = self.pending
-        self.pending = None
+        raw = self.active_torque_raw
         if cmd is not None:
+            self.pending = None
             self.power.command(cmd.controlword)
             raw = cmd.target_torque
-        else:
-            raw = self.active_torque_raw
         if self.power.torque_enabled:
-            tau = self.scaling.permille_to_torque(raw)
-            if tau > self.max_torque_Nm:
-                tau = self.max_torque_Nm
-            elif tau < -self.max_torque_Nm:
-                tau = -self.max_torque_Nm
-            self.active_torque_raw = self.scaling.torque_to_permille(tau)
-            self.active_torque_Nm = tau
+            lim = self._max_raw
+            raw = lim if raw > lim else -lim if raw < -lim else raw
         else:
-            self.active_torque_raw = 0
-            self.active_torque_Nm = 0.0
+            raw = 0
+        self.active_torque_raw = raw
+        self.active_torque_Nm = raw * self._Nm_per_raw
 
 
 class DriveSimulator:

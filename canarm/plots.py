@@ -1,0 +1,263 @@
+"""PNG plots of a run, after figures 3–8 of Craig, Hsu & Sastry (1986).
+
+Uses ``matplotlib.figure.Figure`` on an Agg canvas directly: no pyplot, no global figure
+registry, so ``write_plots`` is safe to call repeatedly and from worker processes. Long
+series are decimated to a min/max envelope (spikes survive, ~5000 points a line).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .lockstep import RunResult
+
+DPI = 110
+MAX_POINTS = 5000  # per plotted line
+
+#: Paper figure number and file name of each parameter estimate plot.
+PARAMETER_FIGURES = {"m1": (3, "fig3_m1.png"), "m2": (4, "fig4_m2.png"),
+                     "k1": (5, "fig5_k1.png"), "k2": (6, "fig6_k2.png")}
+#: Paper figure number and file name of each joint's servo error plot (joint index from 0).
+ERROR_FIGURES = {0: (7, "fig7_e1.png"), 1: (8, "fig8_e2.png")}
+
+_EST = dict(color="C0", lw=1.2)
+_TRUE = dict(color="k", lw=1.0, ls="--")
+_ADAPT = "C0"
+_BASE = "C3"
+
+
+def unit(name: str) -> str:
+    """Unit of a parameter of the two-link model, from its name (m: mass, k: Coulomb, v: viscous)."""
+    return {"m": "kg", "k": "N·m", "v": "N·m·s/rad"}.get(name[:1], "")
+
+
+def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``max_points`` points: per bucket its min and max (in the bucket's own order),
+    so a one-cycle spike is still drawn; short series are returned as they are."""
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    size = -(-n // (max_points // 2))  # ceil
+    starts = np.arange(0, n, size)
+    lo, hi = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+    falling = y[starts] > y[np.minimum(starts + size, n) - 1]
+    yy = np.column_stack([np.where(falling, hi, lo), np.where(falling, lo, hi)]).ravel()
+    return np.repeat(t[starts], 2), yy
+
+
+def peaks(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Upper envelope, at most ``max_points`` buckets: for |e| on a log scale, where the
+    minima of a min/max envelope (zero crossings) would fill the panel."""
+    n = len(t)
+    if n <= max_points:
+        return t, y
+    starts = np.arange(0, n, -(-n // max_points))
+    return t[starts], np.maximum.reduceat(y, starts)
+
+
+def steps(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The change points of a piecewise-constant series, for ``ax.step(where="post")``: exact
+    at any length, and a handful of points."""
+    i = np.flatnonzero(np.diff(v) != 0) + 1
+    return np.concatenate([t[:1], t[i], t[-1:]]), np.concatenate([v[:1], v[i], v[-1:]])
+
+
+def tail_rms(result: RunResult) -> np.ndarray:
+    """RMS servo error per joint over the last ``output.tail_s`` seconds (as in report.json)."""
+    e = result.error_rad
+    tail_s = result.setup.scenario["output"]["tail_s"]
+    n_tail = min(len(e), max(1, int(round(tail_s / result.setup.period_s))))
+    return np.sqrt(np.mean(e[-n_tail:] ** 2, axis=0))
+
+
+def _subtitle(result: RunResult) -> str:
+    mode = "adaptive" if result.adaptive else "non-adaptive"
+    status = "" if result.status == "completed" else f", {result.status} at t = {result.t_s[-1]:.3f} s"
+    return f"scenario {result.setup.scenario['name']!r}, {mode}{status}"
+
+
+def _duration(result: RunResult) -> float:
+    """Simulated time covered by the records (the last cycle's period included)."""
+    return len(result.t_s) * result.setup.period_s
+
+
+def _figure(w: float, h: float) -> Figure:
+    fig = Figure(figsize=(w, h), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    fig.clear()  # no pyplot registry to close it from; drop the artists now
+    return path
+
+
+def _events(ax: Axes, result: RunResult) -> None:
+    """Mark plant events (e.g. a payload step) with a dotted vertical line."""
+    for ev in result.plant_events:
+        ax.axvline(ev["t_s"], color="0.5", ls=":", lw=1.0)
+
+
+def _tex(name: str, hat: bool = False) -> str:
+    """``m1`` as mathtext m_1 (or its estimate, m̂_1)."""
+    base = rf"\hat{{{name[0]}}}" if hat else name[0]
+    return f"${base}_{{{name[1:]}}}$"
+
+
+def _estimate(ax: Axes, result: RunResult, j: int, bounds: bool = False) -> None:
+    """Estimate of parameter ``j`` against its true value; with ``bounds``, the known bounds
+    [l, h] shaded and the reset thresholds l − δ, h + δ dashed."""
+    name = result.setup.names[j]
+    t = result.t_s
+    est, true = result.estimates[:, j], result.true_parameters[:, j]
+    ax.plot(*decimate(t, est), label=f"estimate {_tex(name, hat=True)}", **_EST)
+    ax.step(*steps(t, true), where="post", label=f"true {_tex(name)}", **_TRUE)
+    if bounds:
+        c = result.setup.scenario["controller"]
+        lo, hi = c["bounds"][name]
+        d = c["delta"]
+        y0, y1 = ax.get_ylim()  # the data's own range
+        ax.axhspan(lo, hi, color="C2", alpha=0.08, lw=0, label="bounds [l, h]")
+        for y in (lo - d, hi + d):
+            ax.axhline(y, color="C2", ls="--", lw=0.8)
+        ax.plot([], [], color="C2", ls="--", lw=0.8, label="reset at l − δ, h + δ")
+        # Show a threshold when the estimate comes near it; a far one would flatten the curve.
+        near = y1 - y0
+        ax.set_ylim(min(y0, lo - 1.5 * d) if lo - d > y0 - near else y0,
+                    max(y1, hi + 1.5 * d) if hi + d < y1 + near else y1)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"{name} ({unit(name)})")
+    ax.set_xlim(0.0, _duration(result))
+    ax.grid(True, alpha=0.3)
+
+
+def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = None) -> list[Path]:
+    """Write the PNGs of ``result`` (and of its comparison with ``baseline``) into ``out_dir``;
+    return their paths. A run of fewer than two cycles has nothing to plot: ``[]``."""
+    out_dir = Path(out_dir)
+    if len(result.t_s) < 2:
+        return []
+    names: Sequence[str] = result.setup.names
+    n = result.error_rad.shape[1]
+    t = result.t_s
+    sub = _subtitle(result)
+    paths: list[Path] = []
+
+    # Figures 3–6: one estimate each, against the true value.
+    for name, (num, fname) in PARAMETER_FIGURES.items():
+        if name not in names:
+            continue
+        fig = _figure(7.5, 4.2)
+        ax = fig.add_subplot()
+        _estimate(ax, result, names.index(name))
+        ax.legend(loc="best")
+        ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10)
+        paths.append(_save(fig, out_dir / fname))
+
+    # Figures 7–8: servo error of each joint.
+    for j, (num, fname) in ERROR_FIGURES.items():
+        if j >= n:
+            continue
+        fig = _figure(7.5, 4.2)
+        ax = fig.add_subplot()
+        _error_axes(ax, result, j)
+        ax.set_xlabel("t (s)")
+        ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10)
+        paths.append(_save(fig, out_dir / fname))
+
+    # All estimates in a grid, with bounds and reset thresholds.
+    c = result.setup.scenario["controller"]
+    r = len(names)
+    cols = 2
+    rows = -(-r // cols)
+    fig = _figure(11, 2.6 * rows + 0.7)
+    axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
+    for j, name in enumerate(names):
+        _estimate(axes[j], result, j, bounds=True)
+        lo, hi = c["bounds"][name]
+        axes[j].set_title(f"{name} ({unit(name)}),  bounds [{lo:g}, {hi:g}]", fontsize=10)
+        if j < r - cols:
+            axes[j].set_xlabel("")
+    for ax in axes[r:]:
+        ax.set_visible(False)
+    handles, _ = axes[0].get_legend_handles_labels()
+    fig.legend(handles, ["estimate", "true value", "bounds [l, h]", f"reset thresholds l − δ, h + δ (δ = {c['delta']:g})"],
+               loc="outside lower center", ncol=4)
+    fig.suptitle(f"Parameter estimates vs true values — {sub}", fontsize=11)
+    paths.append(_save(fig, out_dir / "estimates.png"))
+
+    # Both joints' servo error.
+    fig = _figure(9, 2.4 * n + 0.8)
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    for j, ax in enumerate(axes):
+        _error_axes(ax, result, j)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"Servo error — {sub}", fontsize=11)
+    paths.append(_save(fig, out_dir / "servo_error.png"))
+
+    if baseline is not None and len(baseline.t_s) >= 2:
+        paths.append(_comparison(out_dir / "baseline_comparison.png", result, baseline))
+    return paths
+
+
+def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
+    """Servo error of joint ``j`` with its tail RMS in the legend."""
+    tail_s = result.setup.scenario["output"]["tail_s"]
+    rms = tail_rms(result)[j]
+    ax.plot(*decimate(result.t_s, result.error_rad[:, j]), color=_ADAPT, lw=1.0,
+            label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms:.2e} rad)")
+    ax.axhline(0.0, color="k", lw=0.6, zorder=0)
+    _events(ax, result)
+    ax.set(ylabel=f"e{j + 1} (rad)", xlim=(0.0, _duration(result)))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right")
+
+
+def moving_rms(e: np.ndarray, window: int) -> np.ndarray:
+    """RMS of ``e`` over a trailing window of ``window`` samples (shorter at the start)."""
+    c = np.concatenate([[0.0], np.cumsum(e * e)])
+    i = np.arange(1, len(e) + 1)
+    lo = np.maximum(0, i - window)
+    return np.sqrt(np.maximum(c[i] - c[lo], 0.0) / (i - lo))
+
+
+def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
+    """Adaptive vs non-adaptive servo error per joint: linear on top; below, on a log scale,
+    |e| (faint) and its RMS over a trailing window (bold), so a 100x gap reads at a glance."""
+    n = result.error_rad.shape[1]
+    tail_s = result.setup.scenario["output"]["tail_s"]
+    window_s = 0.5
+    t_end = max(_duration(result), _duration(baseline))
+    runs = [(baseline, "non-adaptive", _BASE), (result, "adaptive", _ADAPT)]  # adaptive drawn on top
+    fig = _figure(6.5 * n, 7.5)
+    axes = fig.subplots(2, n, sharex=True, squeeze=False)
+    for j in range(n):
+        lin, log = axes[0, j], axes[1, j]
+        for run, label, color in runs:
+            t, e = run.t_s, run.error_rad[:, j]
+            rms = tail_rms(run)[j]
+            lin.plot(*decimate(t, e), color=color, lw=1.0, label=f"{label}: RMS last {tail_s:g} s = {rms:.2e} rad")
+            log.plot(*peaks(t, np.abs(e)), color=color, lw=0.6, alpha=0.3)
+            w = max(1, int(round(window_s / run.setup.period_s)))
+            log.plot(*decimate(t, moving_rms(e, w)), color=color, lw=1.6, label=f"{label}, RMS over {window_s:g} s")
+        for ax in (lin, log):
+            ax.axvspan(_duration(result) - tail_s, _duration(result), color="0.5", alpha=0.12, lw=0)
+            _events(ax, result)
+            ax.grid(True, alpha=0.3)
+            ax.set_xlim(0.0, t_end)
+        lin.axhline(0.0, color="k", lw=0.6, zorder=0)
+        lin.set_ylabel(f"e{j + 1} (rad)")
+        lin.legend(title=f"joint {j + 1}", loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, frameon=False)
+        log.set_yscale("log", nonpositive="mask")
+        log.set(xlabel="t (s)", ylabel=f"|e{j + 1}| (rad)")
+        log.legend(loc="lower left", fontsize=8)
+    fig.suptitle(f"Adaptive vs non-adaptive computed torque — scenario {result.setup.scenario['name']!r}"
+                 f"  (shaded: last {tail_s:g} s)", fontsize=11)
+    return _save(fig, path)
