@@ -137,6 +137,12 @@ def cmd_dbc(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import run
+
+    return run(args)
+
+
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default="paper",
                    help="scenario file, or the name of a packaged one (default: paper; see 'canarm scenarios')")
@@ -169,6 +175,12 @@ def make_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
     p.set_defaults(func=cmd_dbc)
+
+    p = sub.add_parser("bench", help="speed figures as ratios measured in one run (lockstep speed, floors)")
+    _scenario_args(p)
+    p.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (default 3)")
+    p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

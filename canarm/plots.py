@@ -28,6 +28,7 @@ ERROR_FIGURES = {0: (7, "fig7_e1.png"), 1: (8, "fig8_e2.png")}
 
 _EST = dict(color="C0", lw=1.2)
 _TRUE = dict(color="k", lw=1.0, ls="--")
+_SINGLE = dict(left=0.1, right=0.97, top=0.87, bottom=0.11)
 _ADAPT = "C0"
 _BASE = "C3"
 
@@ -87,9 +88,12 @@ def _duration(result: RunResult) -> float:
     return len(result.t_s) * result.setup.period_s
 
 
-def _figure(w: float, h: float) -> Figure:
-    fig = Figure(figsize=(w, h), dpi=DPI, layout="constrained")
+def _figure(w: float, h: float, **margins: float) -> Figure:
+    """A figure on its own Agg canvas. Margins are fixed (``subplots_adjust``), not a layout
+    engine: constrained layout would cost ~0.1 s a figure, most of the plotting time."""
+    fig = Figure(figsize=(w, h), dpi=DPI)
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(**margins)
     return fig
 
 
@@ -154,7 +158,7 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     for name, (num, fname) in PARAMETER_FIGURES.items():
         if name not in names:
             continue
-        fig = _figure(7.5, 4.2)
+        fig = _figure(7.5, 4.2, **_SINGLE)
         ax = fig.add_subplot()
         _estimate(ax, result, names.index(name))
         ax.legend(loc="best")
@@ -165,7 +169,7 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     for j, (num, fname) in ERROR_FIGURES.items():
         if j >= n:
             continue
-        fig = _figure(7.5, 4.2)
+        fig = _figure(7.5, 4.2, **_SINGLE)
         ax = fig.add_subplot()
         _error_axes(ax, result, j)
         ax.set_xlabel("t (s)")
@@ -177,7 +181,8 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     r = len(names)
     cols = 2
     rows = -(-r // cols)
-    fig = _figure(11, 2.6 * rows + 0.7)
+    h = 2.5 * rows + 1.2
+    fig = _figure(11, h, left=0.07, right=0.98, top=1 - 0.55 / h, bottom=0.75 / h, hspace=0.35, wspace=0.2)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     for j, name in enumerate(names):
         _estimate(axes[j], result, j, bounds=True)
@@ -189,12 +194,13 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
         ax.set_visible(False)
     handles, _ = axes[0].get_legend_handles_labels()
     fig.legend(handles, ["estimate", "true value", "bounds [l, h]", f"reset thresholds l − δ, h + δ (δ = {c['delta']:g})"],
-               loc="outside lower center", ncol=4)
+               loc="lower center", ncol=4, frameon=False)
     fig.suptitle(f"Parameter estimates vs true values — {sub}", fontsize=11)
     paths.append(_save(fig, out_dir / "estimates.png"))
 
     # Both joints' servo error.
-    fig = _figure(9, 2.4 * n + 0.8)
+    h = 2.4 * n + 0.9
+    fig = _figure(9, h, left=0.1, right=0.97, top=1 - 0.45 / h, bottom=0.5 / h, hspace=0.12)
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     for j, ax in enumerate(axes):
         _error_axes(ax, result, j)
@@ -236,7 +242,7 @@ def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
     window_s = 0.5
     t_end = max(_duration(result), _duration(baseline))
     runs = [(baseline, "non-adaptive", _BASE), (result, "adaptive", _ADAPT)]  # adaptive drawn on top
-    fig = _figure(6.5 * n, 7.5)
+    fig = _figure(6.5 * n, 7.5, left=0.08, right=0.98, top=0.83, bottom=0.07, hspace=0.08, wspace=0.2)
     axes = fig.subplots(2, n, sharex=True, squeeze=False)
     for j in range(n):
         lin, log = axes[0, j], axes[1, j]

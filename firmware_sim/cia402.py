@@ -40,23 +40,19 @@ class PowerStateMachine:
 
     state: PowerState = PowerState.SWITCH_ON_DISABLED  # transitions 0-1 happen at power-up
     _last_controlword: int = field(default=0, repr=False)
-    _state_after_last: PowerState | None = field(default=None, repr=False)
 
     def command(self, controlword: int) -> int | None:
         """Apply a received controlword; returns the transition number taken, if any."""
         rising_reset = bool(controlword & CW_FAULT_RESET) and not self._last_controlword & CW_FAULT_RESET
-        if controlword == self._last_controlword and self.state is self._state_after_last:
-            return None  # the same word again: every CiA 402 transition is idempotent
         self._last_controlword = controlword
         cmd = decode_command(controlword, self.state)
         if cmd is Command.FAULT_RESET and not rising_reset:
-            self._state_after_last = self.state
             return None
         step = TRANSITIONS.get((self.state, cmd))
-        if step is not None:
-            self.state = step[0]
-        self._state_after_last = self.state
-        return None if step is None else step[1]
+        if step is None:
+            return None
+        self.state = step[0]
+        return step[1]
 
     def fault(self) -> None:
         """Transition 13 then 14: the fault reaction (torque off) completes at once."""
