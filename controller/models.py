@@ -61,7 +61,7 @@ def generic_forward_dynamics(
 
 def sgn(x: float) -> float:
     """The signum of the paper's Coulomb term: -1, 0 or +1."""
-    return (x > 0.0) - (x < 0.0)
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0
 
 
 @dataclass(frozen=True)
