@@ -5,8 +5,8 @@ set against a floor measured in the same run:
 
 * lockstep speed: the paper scenario as ``canarm run`` does it (trace.csv and bus.log written),
   as simulated time over wall time; the issue's target is >= 10x real time;
-* the python-can floor: the same frame traffic (SYNC, 2 x RPDO1, 2 x TPDO1, TPDO2 every 10th
-  cycle) sent and received on two ``virtual`` buses with no work at all, per cycle; the ratio
+* the python-can floor: the same frame traffic (SYNC, 2 x RPDO1, 2 x TPDO1, 2 x TPDO2 every
+  ``bus.tpdo2_every`` cycles) sent and received on two ``virtual`` buses with no work at all, per cycle; the ratio
   says how much of a lockstep cycle is python-can's own cost;
 * controller compute per cycle: one `AdaptiveComputedTorque.update` (feedback in → torque out).
 """
@@ -42,7 +42,7 @@ def lockstep_speed(s: dict, repeats: int, with_outputs: bool) -> dict[str, float
             "cycle_us": wall / (sim_s * s["timing"]["rate_hz"]) * 1e6}
 
 
-def python_can_floor(cycles: int, tpdo2_every: int = 10) -> float:
+def python_can_floor(cycles: int, tpdo2_every: int) -> float:
     """Microseconds per cycle of the lockstep frame pattern on python-can's virtual bus alone."""
     a = can.Bus(interface="virtual", channel="canarm-bench-floor", preserve_timestamps=True)
     b = can.Bus(interface="virtual", channel="canarm-bench-floor", preserve_timestamps=True)
@@ -98,7 +98,7 @@ def run(args: Any) -> int:
           f"median of {repeats} runs", file=sys.stderr)
     full = lockstep_speed(s, repeats, with_outputs=True)
     bare = lockstep_speed(s, repeats, with_outputs=False)
-    floor_us = statistics.median(python_can_floor(20_000) for _ in range(repeats))
+    floor_us = statistics.median(python_can_floor(20_000, s["bus"]["tpdo2_every"]) for _ in range(repeats))
     compute = controller_compute(s, 20_000)
     results = {
         "lockstep": full,

@@ -103,15 +103,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(_args: argparse.Namespace) -> int:
-    from importlib import resources
-
-    root = resources.files("canarm.scenarios")
-    names = []
-    for entry in root.iterdir():
-        if entry.name.endswith(".yaml"):
-            names.append(entry.name.removesuffix(".yaml"))
-        elif entry.is_dir() and not entry.name.startswith("__"):
-            names += [f"{entry.name}/{e.name.removesuffix('.yaml')}" for e in entry.iterdir() if e.name.endswith(".yaml")]
+    names: set[str] = set()
+    for d in scn._scenario_dirs():
+        names |= {str(p.relative_to(d).with_suffix("")) for p in d.rglob("*.yaml")}
     print("\n".join(sorted(names)))
     return EXIT_OK
 

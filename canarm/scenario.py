@@ -35,7 +35,7 @@ DEFAULTS: dict[str, Any] = {
         "channel": "canarm",
         "bitrate": 1_000_000,
         "nodes": [1, 2],
-        "tpdo2_every": 10,
+        "tpdo2_every": 20,
         "options": {},
     },
     "arm": {"model": "two_link", "l1_m": 1.0, "l2_m": 1.0, "g_mps2": 9.81},
@@ -311,15 +311,26 @@ def _nest(key: str, value: Any) -> dict:
     return out
 
 
+def _scenario_dirs() -> list[Path]:
+    """Where named scenarios live: the installed ``canarm.scenarios``, else the source tree."""
+    dirs = []
+    try:
+        dirs.append(Path(str(resources.files("canarm.scenarios"))))
+    except ModuleNotFoundError:  # running from a checkout that is not installed
+        pass
+    dirs.append(Path(__file__).resolve().parent.parent / "scenarios")
+    return dirs
+
+
 def resolve_path(name: str | Path) -> Path:
     """A scenario path, or the name of a packaged one (``paper``, ``payload``, ``faults/x``)."""
     p = Path(name)
     if p.is_file():
         return p
     stem = str(name).removesuffix(".yaml")
-    packaged = resources.files("canarm.scenarios").joinpath(f"{stem}.yaml")
-    if packaged.is_file():
-        return Path(str(packaged))
+    for d in _scenario_dirs():
+        if (d / f"{stem}.yaml").is_file():
+            return d / f"{stem}.yaml"
     raise ScenarioError(f"scenario {str(name)!r}: no such file, and no packaged scenario of that name")
 
 

@@ -11,7 +11,7 @@ bus:
   channel: canarm
   bitrate: 1000000
   nodes: [1, 2]          # joint j is driven by node nodes[j]
-  tpdo2_every: 10        # statusword + torque actual every 10th SYNC (and on a state change)
+  tpdo2_every: 20        # statusword + torque actual every 20th SYNC (and on a state change)
 arm:
   model: two_link
   l1_m: 1.0
