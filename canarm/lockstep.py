@@ -22,7 +22,8 @@ import can
 from controller.linalg import NotPositiveDefiniteError
 from firmware_sim.node import SimBusNode
 
-from .loop import ControllerLoop, RunError, RunResult
+from .faults import FaultInjector
+from .loop import BringupError, ControllerLoop, RunError, RunResult
 from .setup import build
 
 __all__ = ["RunError", "RunResult", "run_lockstep"]
@@ -40,15 +41,25 @@ def run_lockstep(
 ) -> RunResult:
     """Run one scenario in lockstep; ``out_dir`` gets ``trace.csv`` and ``bus.log``.
 
-    The outputs are closed (flushed) whatever ends the run; a KeyboardInterrupt (Ctrl-C, or
+    Whatever ends the run, the drives are shut down as the master does it (torque ramped to
+    zero, Shutdown, NMT stop) and the outputs are flushed: a KeyboardInterrupt (Ctrl-C, or
     SIGTERM as the CLI maps it) marks the result ``interrupted`` instead of propagating.
     """
     setup = build(scenario)
-    channel_name = setup.scenario["bus"]["channel"]
+    s = setup.scenario
+    channel_name = s["bus"]["channel"]
+    period = setup.period_s
     # A private virtual channel per run, so that runs in one process never hear each other.
     virtual_channel = f"canarm-lockstep-{next(_channel_ids)}"
-    ctrl_bus = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
-    sim_bus = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
+    ctrl_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
+    sim_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
+    clock = _Clock()
+    injected: list[dict] = []
+    injectors = []
+    if s["faults"]:
+        ctrl_bus = FaultInjector(ctrl_bus, s["faults"], "controller", s["seed"], clock, injected)
+        sim_bus = FaultInjector(sim_bus, s["faults"], "drive", s["seed"], clock, injected)
+        injectors = [ctrl_bus, sim_bus]
     sim = setup.simulator()
     node = SimBusNode(sim_bus, sim, channel_name)
     try:
@@ -58,32 +69,59 @@ def run_lockstep(
         ctrl_bus.shutdown()
         sim_bus.shutdown()
         raise
-    try:
-        period = setup.period_s
-        master = loop.master
-        while not loop.done:
-            t_bus = loop.c * period
-            loop.sync(t_bus)
-            node.poll_until_sync()
-            master.poll()
-            loop.after_feedback(t_bus)
-        # One more SYNC so the drives apply the last command and report it.
-        loop.sync(loop.c * period)
+    master = loop.master
+
+    def cycle() -> None:
+        t = clock.now = loop.c * period
+        for inj in injectors:
+            inj.pump(t)
+        loop.sync(t)
         node.poll_until_sync()
+        sim.tick(t)
+        master.poll()
+        loop.after_feedback(t)
+
+    try:
+        sim.start(0.0)
+        try:
+            while not loop.done:
+                cycle()
+        except KeyboardInterrupt:
+            loop.fail("interrupted", f"interrupted at cycle {loop.result.cycles_done} of {setup.cycles}")
+            loop.interrupt()
+            while not loop.done:  # the safe shutdown takes a few cycles; a second Ctrl-C cuts it short
+                cycle()
+        clock.now = loop.c * period
+        node.poll()  # the drives hear the last frames (Shutdown, NMT stop)
+        sim.tick(clock.now)
         master.poll()
     except NotPositiveDefiniteError as exc:
         loop.fail("failed", f"M^ not positive definite at cycle {loop.result.cycles_done}: {exc}")
         loop.result.mass_matrix_not_pd = True
+    except BringupError as exc:
+        loop.fail("bringup_failed", str(exc))
     except RunError as exc:
         loop.fail("failed", str(exc))
     except KeyboardInterrupt:
-        loop.fail("interrupted", f"interrupted at cycle {loop.result.cycles_done} of {setup.cycles}")
+        loop.fail("interrupted", f"interrupted again during shutdown at bus time {clock.now:.3f} s")
     finally:
+        sim.stop(clock.now)
         result = loop.close()
         ctrl_bus.shutdown()
         sim_bus.shutdown()
     result.rx_errors["drives"] = sim.rx_errors
     result.drive_states = [st.value for st in sim.states]
     result.plant_events = sim.applied_events
+    result.lost_frames = sum(inj.lost_frames for inj in injectors)
+    result.events = sorted(loop.events + sim.events + injected, key=lambda e: e["t_s"])
     return result
 
+
+class _Clock:
+    """Simulated bus time, shared by the fault injectors of one run."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now

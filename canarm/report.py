@@ -60,7 +60,9 @@ def bus_section(result: RunResult) -> dict[str, Any]:
         "seconds": seconds,
         # Worst-case bit stuffing, kernel frame-length formula (include/linux/can/length.h).
         "load_percent": bus_load_percent(traffic, bitrate) if traffic else 0.0,
-        "lost_frames": 0,  # lockstep: the virtual bus delivers every frame, and it is checked
+        # Frames a node sent that never reached the bus: the fault injector's drops and cuts
+        # (the virtual bus itself delivers every frame).
+        "lost_frames": result.lost_frames,
         "rx_errors": result.rx_errors,
     }
 
@@ -114,6 +116,7 @@ def build_report(result: RunResult, baseline: RunResult | None = None) -> dict[s
         },
         "drives": {"nodes": s["bus"]["nodes"], "final_state": result.drive_states},
         "plant_events": result.plant_events,
+        "events": result.events,
         "scenario": s,
     }
     if r == 0:

@@ -47,7 +47,12 @@ DEFAULTS: dict[str, Any] = {
         "initial_state": "trajectory",
         "events": [],
     },
-    "drive": {"rated_torque_Nm": 100.0, "max_torque_Nm": 300.0, "encoder_counts_per_rev": 2**20},
+    "drive": {
+        "rated_torque_Nm": 100.0, "max_torque_Nm": 300.0, "encoder_counts_per_rev": 2**20,
+        "rpdo_timeout_ms": 10.0, "sync_timeout_periods": 1.5, "heartbeat_ms": 100.0,
+        "quick_stop_reaction": "torque_off", "fault_reaction": "torque_off", "ramp_Nm_per_s": 3000.0,
+        "max_torque_rate_Nm_per_s": None, "position_limits_rad": [None, None], "max_velocity_radps": None,
+    },
     "controller": {
         "adaptive": True,
         "kp": [100.0, 100.0],
@@ -59,8 +64,15 @@ DEFAULTS: dict[str, Any] = {
                    "k2": [0.0, 5.0], "v2": [0.0, 5.0]},
         "delta": 0.1,
         "accel_cutoff_hz": None,
+        "bringup_timeout_s": 0.5,
+        "heartbeat_timeout_ms": 250.0,
+        "max_missed_feedback": 3,
+        "recovery": False,
+        "max_recoveries": 3,
+        "shutdown_ramp_s": 0.05,
     },
     "trajectory": {"kind": "paper", "a": [0.0, 0.0], "b": [0.5, 0.25], "offsets_rad": [0.0, 0.0], "sines": [[], []]},
+    "faults": [],
     "output": {"trace_rate_hz": 100.0, "plots": True, "compare_baseline": False, "tail_s": 5.0},
 }
 
@@ -197,6 +209,45 @@ def _sines(key: str, v: Any, s: Mapping) -> list[list[dict]]:
     return out
 
 
+def _faults(key: str, v: Any, s: Mapping) -> list[dict]:
+    """The fault injector's list (see canarm/faults.py for the meaning of each key)."""
+    from .faults import FAULT_DEFAULTS, FRAME_KINDS, KINDS, SIDES
+
+    if not isinstance(v, list):
+        raise _fail(key, "a list of faults ({kind, ...})", v)
+    out = []
+    for i, f in enumerate(v):
+        k = f"{key}[{i}]"
+        if not isinstance(f, dict) or "kind" not in f:
+            raise _fail(k, "a mapping with at least 'kind'", f)
+        unknown = set(f) - set(FAULT_DEFAULTS)
+        if unknown:
+            raise ScenarioError(f"unknown key {k + '.' + sorted(unknown)[0]!r} (expected one of: {', '.join(FAULT_DEFAULTS)})")
+        m = {**FAULT_DEFAULTS, **f}
+        m["kind"] = _choice(*KINDS)(f"{k}.kind", m["kind"], s)
+        m["from"] = _choice(*SIDES)(f"{k}.from", m["from"], s)
+        if m["frames"] is not None:
+            if not isinstance(m["frames"], list):
+                raise _fail(f"{k}.frames", "a list of frame kinds", m["frames"])
+            m["frames"] = [_choice(*FRAME_KINDS)(f"{k}.frames[{j}]", x, s) for j, x in enumerate(m["frames"])]
+        if m["nodes"] is not None:
+            if not isinstance(m["nodes"], list):
+                raise _fail(f"{k}.nodes", "a list of node ids", m["nodes"])
+            m["nodes"] = [_number(1, 127, integer=True)(f"{k}.nodes[{j}]", x, s) for j, x in enumerate(m["nodes"])]
+        m["probability"] = _number(0, 1)(f"{k}.probability", m["probability"], s)
+        m["t_start_s"] = _nonneg(f"{k}.t_start_s", m["t_start_s"], s)
+        m["t_end_s"] = _optional(_nonneg)(f"{k}.t_end_s", m["t_end_s"], s)
+        m["count"] = _optional(_number(1, integer=True))(f"{k}.count", m["count"], s)
+        m["delay_s"] = _positive(f"{k}.delay_s", m["delay_s"], s)
+        m["bits"] = _number(1, 64, integer=True)(f"{k}.bits", m["bits"], s)
+        if m["kind"] in ("cut", "bus_off") and m["t_end_s"] is None:
+            raise _fail(f"{k}.t_end_s", f"the end of the {m['kind']} interval", None)
+        if m["t_end_s"] is not None and m["t_end_s"] <= m["t_start_s"]:
+            raise _fail(f"{k}.t_end_s", f"a time after t_start_s = {m['t_start_s']:g}", m["t_end_s"])
+        out.append(m)
+    return out
+
+
 def _options(key: str, v: Any, _s: Mapping) -> dict:
     if not isinstance(v, dict):
         raise _fail(key, "a mapping of python-can bus options", v)
@@ -221,16 +272,24 @@ SCHEMA: dict[str, Any] = {
         "initial_state": _choice("trajectory", "rest"), "events": _events,
     },
     "drive": {"rated_torque_Nm": _positive, "max_torque_Nm": _positive,
-              "encoder_counts_per_rev": _number(4, 2**30, integer=True)},
+              "encoder_counts_per_rev": _number(4, 2**30, integer=True),
+              "rpdo_timeout_ms": _positive, "sync_timeout_periods": _number(1, lo_open=True), "heartbeat_ms": _nonneg,
+              "quick_stop_reaction": _choice("torque_off", "ramp"), "fault_reaction": _choice("torque_off", "ramp"),
+              "ramp_Nm_per_s": _positive, "max_torque_rate_Nm_per_s": _optional(_positive),
+              "position_limits_rad": _per_joint(_optional(_bounds)), "max_velocity_radps": _optional(_positive)},
     "controller": {
         "adaptive": _bool, "kp": _per_joint(_number()), "kv": _per_joint(_number()), "alpha": _per_joint(_number()),
         "gamma": {p: _positive for p in PARAMETERS},
         "initial": {p: _number() for p in PARAMETERS},
         "bounds": {p: _bounds for p in PARAMETERS},
         "delta": _positive, "accel_cutoff_hz": _optional(_positive),
+        "bringup_timeout_s": _positive, "heartbeat_timeout_ms": _positive,
+        "max_missed_feedback": _number(1, integer=True), "recovery": _bool,
+        "max_recoveries": _number(0, integer=True), "shutdown_ramp_s": _nonneg,
     },
     "trajectory": {"kind": _choice("paper", "sines"), "a": _per_joint(_number()), "b": _per_joint(_number()),
                    "offsets_rad": _per_joint(_number()), "sines": _sines},
+    "faults": _faults,
     "output": {"trace_rate_hz": _positive, "plots": _bool, "compare_baseline": _bool, "tail_s": _positive},
 }
 

@@ -8,7 +8,7 @@ from typing import Any, Mapping
 from controller.adaptive import Adaptation, AdaptiveComputedTorque, Gains
 from controller.models import MODELS, ArmModel
 from controller.trajectory import Sine, SumOfSines, paper_trajectory
-from firmware_sim.drive import DriveSimulator, initial_state
+from firmware_sim.drive import DriveConfig, DriveSimulator, initial_state
 from firmware_sim.plant import ArmPlant
 from protocol.scaling import DriveScaling
 
@@ -64,12 +64,12 @@ class RunSetup:
             plant=plant,
             nodes=s["bus"]["nodes"],
             scaling=self.scaling,
-            max_torque_Nm=s["drive"]["max_torque_Nm"],
+            config=DriveConfig.from_scenario(s["drive"]),
             period_s=self.period_s,
             tpdo2_every=s["bus"]["tpdo2_every"],
             torque_noise_Nm=p["torque_noise_Nm"],
             seed=s["seed"],
-            events=p["events"],
+            parameter_events=p["events"],
         )
 
 

@@ -169,6 +169,7 @@ class AdaptiveComputedTorque:
     _prev_velocity: Vector | None = field(init=False, default=None)
     _accel: Vector = field(init=False, default=())
     _lp_gain: float = field(init=False, default=1.0)
+    _gap: int = field(init=False, default=0)  # stale samples since the last fresh one
 
     def __post_init__(self) -> None:
         self.gains.check_spr()
@@ -188,26 +189,38 @@ class AdaptiveComputedTorque:
         self.estimates = tuple(float(x) for x in self.initial)
         self._accel = (0.0,) * n
 
-    def estimate_acceleration(self, velocity: Vector) -> Vector:
-        """Backward difference of the measured velocity, then the optional low-pass."""
+    def estimate_acceleration(self, velocity: Vector, fresh: bool = True) -> Vector:
+        """Backward difference of the measured velocity, then the optional low-pass.
+
+        A stale sample (``fresh`` false: the feedback did not arrive) leaves the estimate as it
+        was; the next fresh sample is differenced over the whole gap."""
+        if not fresh:
+            self._gap += 1
+            return self._accel
         prev = self._prev_velocity
         self._prev_velocity = velocity
+        periods = self._gap + 1
+        self._gap = 0
         if prev is None:
             return self._accel
-        inv_t = 1.0 / self.period_s
+        inv_t = 1.0 / (self.period_s * periods)
         k = self._lp_gain
         self._accel = [a + k * ((v - pv) * inv_t - a) for a, v, pv in zip(self._accel, velocity, prev)]
         return self._accel
 
-    def update(self, t_s: float, period_s: float, state: JointState, *, adapt: bool = True) -> CycleOutput:
+    def update(self, t_s: float, period_s: float, state: JointState, *, adapt: bool = True,
+               fresh: bool = True) -> CycleOutput:
         """One control cycle at trajectory time ``t_s``.
 
         ``period_s`` is the measured period (recorded by the runner); the update law always
-        steps by the nominal period.  ``adapt = False`` freezes the estimates for this cycle
-        (the runner does so when the inputs are not fresh measurements).
+        steps by the nominal period.  ``fresh = False`` says ``state`` is not this cycle's
+        measurement (held from an earlier one).  The estimates move only when this sample and
+        the one before it were fresh (the differenced acceleration is then a one-period
+        estimate) and ``adapt`` is true (the runner clears it when a drive is not enabled).
         """
         q, qd = state.position, state.velocity
-        qdd = self.estimate_acceleration(qd)
+        adapt = adapt and fresh and self._gap == 0 and self._prev_velocity is not None
+        qdd = self.estimate_acceleration(qd, fresh)
         desired = self.trajectory(t_s)
         e, ed = servo_errors(desired, q, qd)
         p = self.estimates

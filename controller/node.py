@@ -58,12 +58,22 @@ class CanMaster:
         self.fresh = [False] * n  # TPDO1 received since the last SYNC
         self.states: list[PowerState | None] = [None] * n
         self.torque_actual_raw = [0] * n
+        self.error_codes = [0] * n  # 0x603F as the last TPDO2 reported it
+        self.last_controlwords = [0] * n
+        self.now_s = 0.0  # the runner's clock, for heartbeat and EMCY receipt times
+        self.heartbeat_s: list[float | None] = [None] * n  # last heartbeat (or boot-up) received
+        self.nmt_states: list[pf.NmtState | None] = [None] * n
+        self.booted = [False] * n
+        self.emcy: list[tuple[float, int, pf.Emcy]] = []  # (receipt time, joint, frame), unread
+        self.error_frames = 0
         self.tx = Counter()  # frames sent, by (kind, data length)
         self.rx = Counter()  # frames received, by (kind, data length)
         self.rx_errors = Counter()  # undecodable frames, by reason
         self._joint_of_tpdo1 = {pf.cob_id(Function.TPDO1, node): j for j, node in enumerate(self.nodes)}
         self._joint_of_tpdo2 = {pf.cob_id(Function.TPDO2, node): j for j, node in enumerate(self.nodes)}
         self._rpdo1_ids = [pf.cob_id(Function.RPDO1, node) for node in self.nodes]
+        self._joint_of_heartbeat = {pf.cob_id(Function.HEARTBEAT, node): j for j, node in enumerate(self.nodes)}
+        self._joint_of_emcy = {pf.cob_id(Function.SYNC, node): j for j, node in enumerate(self.nodes)}
         self._rad_per_count = scaling.counts_to_rad(1)
 
     # ------------------------------------------------------------------ sending
@@ -94,11 +104,22 @@ class CanMaster:
         raws = [self.clamp_torque(t) for t in torques_Nm]
         for cid, node, cw, raw in zip(self._rpdo1_ids, self.nodes, controlwords, raws):
             self._send("RPDO1", cid, pf.encode_rpdo1(pf.Rpdo1(node, cw, raw)), timestamp)
+        self.last_controlwords = list(controlwords)
         return raws
+
+    def send_nmt(self, command: pf.NmtCommand, timestamp: float, node: int = 0) -> None:
+        """NMT node control (node 0: every node)."""
+        self._send("NMT", Function.NMT, pf.encode_nmt(pf.Nmt(command, node)), timestamp)
 
     # ------------------------------------------------------------------ receiving
     def handle(self, msg: can.Message) -> None:
         cid = msg.arbitration_id
+        if msg.is_error_frame:
+            self.error_frames += 1
+            self.rx["error_frame", 0] += 1
+            if self.listener is not None:
+                self.listener.on_message_received(msg)
+            return
         j = self._joint_of_tpdo1.get(cid)
         try:
             if j is not None:
@@ -109,13 +130,26 @@ class CanMaster:
                 kind = "TPDO1"
             else:
                 j = self._joint_of_tpdo2.get(cid)
-                if j is None:
-                    kind = "other"
-                else:
+                if j is not None:
                     f2 = pf.decode_tpdo2(self.nodes[j], msg.data)
                     self.states[j] = state_from_statusword(f2.statusword)
                     self.torque_actual_raw[j] = f2.torque_actual
+                    self.error_codes[j] = f2.error_code
                     kind = "TPDO2"
+                elif cid in self._joint_of_heartbeat:
+                    j = self._joint_of_heartbeat[cid]
+                    hb = pf.decode_heartbeat(self.nodes[j], msg.data)
+                    self.heartbeat_s[j] = self.now_s
+                    self.nmt_states[j] = hb.state
+                    if hb.state is pf.NmtState.BOOTUP:
+                        self.booted[j] = True
+                    kind = "HEARTBEAT"
+                elif cid in self._joint_of_emcy:
+                    j = self._joint_of_emcy[cid]
+                    self.emcy.append((self.now_s, j, pf.decode_emcy(self.nodes[j], msg.data)))
+                    kind = "EMCY"
+                else:
+                    kind = "other"
         except ProtocolError as exc:
             # Counted and kept out of the loop; the drive-safety work turns it into events.
             self.rx_errors[type(exc).__name__] += 1
@@ -155,9 +189,17 @@ class CanMaster:
 
     # ------------------------------------------------------------------ CiA 402
     def enable_controlwords(self) -> list[int]:
-        """The next controlword of the enable sequence for each drive (unknown state: Shutdown)."""
-        return [ENABLE_SEQUENCE.get(s, ControlCommand.SHUTDOWN) if s is not None else ControlCommand.SHUTDOWN
-                for s in self.states]
+        """The next controlword of the enable sequence for each drive (unknown state: Shutdown).
+
+        A drive in Fault gets a fault reset, which acts on the rising edge of bit 7: the word
+        alternates 0x0080 / 0x0000 until the drive leaves Fault."""
+        out = []
+        for st, last in zip(self.states, self.last_controlwords):
+            if st is PowerState.FAULT:
+                out.append(0 if last & ControlCommand.FAULT_RESET else ControlCommand.FAULT_RESET)
+            else:
+                out.append(ENABLE_SEQUENCE.get(st, ControlCommand.SHUTDOWN) if st is not None else ControlCommand.SHUTDOWN)
+        return out
 
     @property
     def all_enabled(self) -> bool:

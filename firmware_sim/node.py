@@ -32,7 +32,7 @@ class SimBusNode:
         handle = self.sim.handle
         msg = recv(timeout_s)
         while msg is not None:
-            handle(msg.arbitration_id, msg.data, msg.timestamp)
+            handle(msg.arbitration_id, msg.data, msg.timestamp, None, msg.is_error_frame)
             n += 1
             msg = recv(0.0)
         self.rx += n
@@ -49,6 +49,6 @@ class SimBusNode:
             if msg is None:
                 return
             self.rx += 1
-            handle(msg.arbitration_id, msg.data, msg.timestamp)
+            handle(msg.arbitration_id, msg.data, msg.timestamp, None, msg.is_error_frame)
             if msg.arbitration_id == sync_id:
                 return

@@ -14,8 +14,9 @@ The controller's model keeps the exact ``sgn``, as the paper's does.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
+from controller.linalg import solve_spd
 from controller.models import ArmModel
 
 State = tuple[float, ...]  # (q_1..q_n, qd_1..qd_n)
@@ -41,14 +42,43 @@ class ArmPlant:
         """Forward dynamics of (41): qdd = M^-1 (tau - Q)."""
         return self.model.forward_dynamics(self.parameters, q, qd, tau, self.coulomb_smoothing_radps)
 
-    def step(self, tau: Sequence[float], dt_s: float) -> None:
-        """Advance by dt_s in equal RK4 substeps no longer than ``max_substep_s``."""
+    def locked_acceleration(self, locked: Sequence[bool]) -> Callable[..., Sequence[float]]:
+        """Forward dynamics with some joints held by their brakes: a held joint has zero
+        velocity and acceleration, and the free joints obey the reduced equations
+        M_ff qdd_f = tau_f - Q_f (the held joints' rows carry the brake's reaction torque)."""
+        free = [j for j, held in enumerate(locked) if not held]
+        model, params, ws = self.model, self.parameters, self.coulomb_smoothing_radps
+
+        def acc(q: Sequence[float], qd: Sequence[float], tau: Sequence[float]) -> Sequence[float]:
+            qd = [v if j in free else 0.0 for j, v in enumerate(qd)]
+            m = model.mass_matrix(params, q)
+            b = model.bias(params, q, qd, ws)
+            sub = [[m[i][j] for j in free] for i in free]
+            x = solve_spd(sub, [tau[i] - b[i] for i in free])
+            out = [0.0] * len(q)
+            for i, xi in zip(free, x):
+                out[i] = xi
+            return out
+
+        return acc
+
+    def step(self, tau: Sequence[float], dt_s: float, locked: Sequence[bool] | None = None) -> None:
+        """Advance by dt_s in equal RK4 substeps no longer than ``max_substep_s``.
+
+        ``locked[j]`` true: joint j is held by its brake (see `locked_acceleration`)."""
         if dt_s <= 0.0:
             return
+        acc = self.acceleration
+        if locked is not None and any(locked):
+            if all(locked):  # everything held: the arm stands still
+                self.velocity = [0.0] * len(self.velocity)
+                self.t_s += dt_s
+                return
+            acc = self.locked_acceleration(locked)
+            self.velocity = [0.0 if held else v for v, held in zip(self.velocity, locked)]
         n = max(1, -int(-dt_s // self.max_substep_s))  # ceil without float surprises
         h = dt_s / n
         q, qd = self.position, self.velocity
-        acc = self.acceleration
         half = 0.5 * h
         sixth = h / 6.0
         for _ in range(n):

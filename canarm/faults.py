@@ -1,0 +1,221 @@
+"""Fault injection: a python-can bus wrapper that does to a node's outgoing frames what a bad
+bus does to them.
+
+Each side of a run (the controller, the drives) sends through its own `FaultInjector`, which
+applies the scenario's ``faults:`` to the frames that side sends: drop, delay, duplicate,
+reorder, corrupt (bit flips), wrong length, error frames, bus-off (the node's transmitter
+silent for an interval, error frames on the bus) and a cut link (both sides silent).  Random
+choices come from a generator seeded by the scenario seed, the side and the fault's index, so
+a run is as deterministic with faults as without.  Every injected event is appended to
+``events`` as ``{t_s, source: "injector", node, kind, detail}``.
+
+A fault, as written in a scenario::
+
+    - kind: drop            # drop | delay | duplicate | reorder | corrupt | wrong_length |
+                            # error_frame | bus_off | cut
+      frames: [TPDO1]       # frame kinds (SYNC RPDO1 TPDO1 TPDO2 NMT HEARTBEAT EMCY), default all
+      nodes: [2]            # node ids (SYNC and NMT have none), default all
+      from: drive           # whose frames: controller | drive | both (default)
+      probability: 0.01     # per matching frame (default 1)
+      t_start_s: 0.0        # bus time window (seconds since the first SYNC), default the whole run
+      t_end_s: null
+      count: null           # at most this many injections
+      delay_s: 0.002        # delay: how long a frame is held
+      bits: 1               # corrupt: how many bits to flip
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import can
+
+from protocol.errors import ProtocolError
+from protocol.frames import Function, classify
+
+KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt", "wrong_length", "error_frame", "bus_off", "cut")
+FRAME_KINDS = ("SYNC", "RPDO1", "TPDO1", "TPDO2", "NMT", "HEARTBEAT", "EMCY")
+SIDES = ("controller", "drive", "both")
+
+#: Keys of one fault and their defaults (the scenario validates against this).
+FAULT_DEFAULTS: dict[str, Any] = {
+    "kind": None, "frames": None, "nodes": None, "from": "both", "probability": 1.0,
+    "t_start_s": 0.0, "t_end_s": None, "count": None, "delay_s": 0.001, "bits": 1,
+}
+
+
+def frame_kind(arbitration_id: int) -> tuple[str, int | None]:
+    """Our protocol's name for a COB-ID, and its node (None for SYNC and NMT)."""
+    try:
+        function, node = classify(arbitration_id)
+    except ProtocolError:
+        return "other", None
+    if function is Function.SYNC:
+        return ("SYNC", None) if node == 0 else ("EMCY", node)
+    return function.name, (node or None)
+
+
+@dataclass
+class Fault:
+    kind: str
+    frames: frozenset[str] | None
+    nodes: frozenset[int] | None
+    side: str
+    probability: float
+    t_start_s: float
+    t_end_s: float | None
+    count: int | None
+    delay_s: float
+    bits: int
+    injected: int = 0
+
+    @classmethod
+    def from_mapping(cls, m: Mapping[str, Any]) -> "Fault":
+        return cls(
+            kind=m["kind"],
+            frames=frozenset(m["frames"]) if m["frames"] is not None else None,
+            nodes=frozenset(m["nodes"]) if m["nodes"] is not None else None,
+            side=m["from"],
+            probability=m["probability"],
+            t_start_s=m["t_start_s"],
+            t_end_s=m["t_end_s"],
+            count=m["count"],
+            delay_s=m["delay_s"],
+            bits=m["bits"],
+        )
+
+    def active(self, t_s: float) -> bool:
+        return self.t_start_s <= t_s and (self.t_end_s is None or t_s < self.t_end_s) and (
+            self.count is None or self.injected < self.count)
+
+    def matches(self, side: str, kind: str, node: int | None) -> bool:
+        return (self.side in ("both", side) and (self.frames is None or kind in self.frames)
+                and (self.nodes is None or node in self.nodes))
+
+
+class FaultInjector(can.BusABC):
+    """Wraps one side's python-can bus; ``send`` goes through the faults, ``recv`` is the
+    wrapped bus's.  ``pump(now)`` releases delayed frames whose time has come (the runner calls
+    it every cycle; `send` calls it too)."""
+
+    def __init__(self, bus: can.BusABC, faults: Sequence[Mapping[str, Any]], side: str, seed: int,
+                 clock: Callable[[], float], events: list[dict]) -> None:
+        super().__init__(channel=getattr(bus, "channel_info", "fault-injector"))
+        self.bus = bus
+        self.side = side
+        self.clock = clock
+        self.events = events
+        self.faults = [Fault.from_mapping(f) for f in faults]
+        self._rng = [random.Random(f"canarm-faults/{seed}/{side}/{i}") for i in range(len(self.faults))]
+        self._delayed: list[tuple[float, int, can.Message]] = []
+        self._held: can.Message | None = None  # a frame waiting to be overtaken (reorder)
+        self._seq = 0
+        self._silent_until = -math.inf
+        self.lost_frames = 0  # frames this side sent that never reached the bus
+
+    @property
+    def channel_info(self) -> str:  # type: ignore[override]
+        return f"fault-injector({self.bus.channel_info})"
+
+    def _event(self, t_s: float, node: int | None, kind: str, detail: str) -> None:
+        self.events.append({"t_s": t_s, "source": "injector", "node": node, "kind": kind, "detail": detail})
+
+    def _error_frame(self, t_s: float) -> None:
+        self.bus.send(can.Message(is_error_frame=True, arbitration_id=0, is_extended_id=False, timestamp=t_s,
+                                  channel=getattr(self, "_last_channel", None)))
+
+    def pump(self, now_s: float) -> None:
+        if self._held is not None and now_s > self._held.timestamp:
+            held, self._held = self._held, None
+            self.bus.send(held)
+        if self._delayed:
+            due = [d for d in self._delayed if d[0] <= now_s]
+            if due:
+                self._delayed = [d for d in self._delayed if d[0] > now_s]
+                for _, _, msg in sorted(due, key=lambda d: (d[0], d[1])):
+                    msg.timestamp = max(msg.timestamp, now_s)
+                    self.bus.send(msg)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        now = self.clock()
+        self.pump(now)
+        self._last_channel = msg.channel
+        kind, node = frame_kind(msg.arbitration_id)
+        label = f"{kind}{f' of node {node}' if node else ''} (0x{msg.arbitration_id:03X})"
+        if now < self._silent_until:
+            self.lost_frames += 1
+            self._event(now, node, "suppressed", f"{label}: link cut / bus-off")
+            return
+        duplicate = False
+        for f, rng in zip(self.faults, self._rng):
+            if not (f.active(now) and f.matches(self.side, kind, node)):
+                continue
+            if f.kind in ("cut", "bus_off"):
+                end = f.t_end_s if f.t_end_s is not None else math.inf
+                f.injected += 1
+                self._silent_until = end
+                self._event(now, None, f.kind, f"{self.side} transmitter silent until t = {end:g} s")
+                if f.kind == "bus_off":
+                    self._error_frame(now)
+                self.lost_frames += 1
+                self._event(now, node, "suppressed", f"{label}: link cut / bus-off")
+                return
+            if f.probability < 1.0 and rng.random() >= f.probability:
+                continue
+            f.injected += 1
+            if f.kind == "drop":
+                self.lost_frames += 1
+                self._event(now, node, "drop", label)
+                return
+            if f.kind == "delay":
+                self._seq += 1
+                self._delayed.append((now + f.delay_s, self._seq, msg))
+                self._event(now, node, "delay", f"{label} held {f.delay_s * 1e3:g} ms")
+                return
+            if f.kind == "reorder":
+                if self._held is None:
+                    self._held = msg
+                    self._event(now, node, "reorder", f"{label} overtaken by the next frame")
+                    return
+            elif f.kind == "duplicate":
+                duplicate = True
+                self._event(now, node, "duplicate", label)
+            elif f.kind == "corrupt" and msg.dlc:
+                data = bytearray(msg.data)
+                for _ in range(f.bits):
+                    bit = rng.randrange(8 * len(data))
+                    data[bit // 8] ^= 1 << (bit % 8)
+                msg = _with_data(msg, bytes(data))
+                self._event(now, node, "corrupt", f"{label}: {f.bits} bit(s) flipped")
+            elif f.kind == "wrong_length":
+                n0 = len(msg.data)
+                shorter = n0 == 8 or (n0 > 0 and rng.random() < 0.5)
+                msg = _with_data(msg, bytes(msg.data[:-1]) if shorter else bytes(msg.data) + b"\x00")
+                self._event(now, node, "wrong_length", f"{label}: {len(msg.data)} data bytes instead of {n0}")
+            elif f.kind == "error_frame":
+                self._error_frame(now)
+                self._event(now, node, "error_frame", f"error frame after {label}")
+        self.bus.send(msg, timeout)
+        if duplicate:
+            self.bus.send(_with_data(msg, bytes(msg.data)), timeout)
+        if self._held is not None and self._held is not msg:
+            held, self._held = self._held, None
+            self.bus.send(held, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.bus.recv(timeout), True
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.bus.shutdown()
+
+
+def _with_data(msg: can.Message, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=msg.is_extended_id,
+                       timestamp=msg.timestamp, channel=msg.channel, is_rx=msg.is_rx)
+
+
+__all__ = ["FAULT_DEFAULTS", "FRAME_KINDS", "KINDS", "SIDES", "FaultInjector", "frame_kind"]
