@@ -8,14 +8,16 @@ series are decimated to a min/max envelope (spikes survive, ~5000 points a line)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import NullLocator
 
-from .lockstep import RunResult
+if TYPE_CHECKING:  # annotations only: plotting needs no bus or controller imports
+    from .loop import RunResult
 
 DPI = 110
 MAX_POINTS = 5000  # per plotted line
@@ -28,7 +30,7 @@ ERROR_FIGURES = {0: (7, "fig7_e1.png"), 1: (8, "fig8_e2.png")}
 
 _EST = dict(color="C0", lw=1.2)
 _TRUE = dict(color="k", lw=1.0, ls="--")
-_SINGLE = dict(left=0.1, right=0.97, top=0.87, bottom=0.11)
+_SINGLE = dict(left=0.135, right=0.97, top=0.87, bottom=0.11)
 _ADAPT = "C0"
 _BASE = "C3"
 
@@ -69,12 +71,13 @@ def steps(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate([t[:1], t[i], t[-1:]]), np.concatenate([v[:1], v[i], v[-1:]])
 
 
-def tail_rms(result: RunResult) -> np.ndarray:
-    """RMS servo error per joint over the last ``output.tail_s`` seconds (as in report.json)."""
+def tail_rms(result: RunResult) -> tuple[np.ndarray, float]:
+    """RMS servo error per joint over the last ``output.tail_s`` seconds (as in report.json),
+    and the seconds that covers (less when the run is shorter)."""
     e = result.error_rad
     tail_s = result.setup.scenario["output"]["tail_s"]
     n_tail = min(len(e), max(1, int(round(tail_s / result.setup.period_s))))
-    return np.sqrt(np.mean(e[-n_tail:] ** 2, axis=0))
+    return np.sqrt(np.mean(e[-n_tail:] ** 2, axis=0)), n_tail * result.setup.period_s
 
 
 def _subtitle(result: RunResult) -> str:
@@ -103,39 +106,39 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _events(ax: Axes, result: RunResult) -> None:
-    """Mark plant events (e.g. a payload step) with a dotted vertical line."""
+def _events(ax: Axes, result: RunResult, text: bool = True) -> None:
+    """Mark plant events (e.g. a payload step) with a dotted vertical line, and what changed."""
     for ev in result.plant_events:
-        ax.axvline(ev["t_s"], color="0.5", ls=":", lw=1.0)
-
-
-def _tex(name: str, hat: bool = False) -> str:
-    """``m1`` as mathtext m_1 (or its estimate, m̂_1)."""
-    base = rf"\hat{{{name[0]}}}" if hat else name[0]
-    return f"${base}_{{{name[1:]}}}$"
+        ax.axvline(ev["t_s"], color="0.4", ls=":", lw=1.0)
+        if text:
+            ax.text(ev["t_s"], 0.02, f" {ev['parameter']} → {ev['value']:g}", transform=ax.get_xaxis_transform(),
+                    ha="left", va="bottom", fontsize=8, color="0.3")
 
 
 def _estimate(ax: Axes, result: RunResult, j: int, bounds: bool = False) -> None:
     """Estimate of parameter ``j`` against its true value; with ``bounds``, the known bounds
-    [l, h] shaded and the reset thresholds l − δ, h + δ dashed."""
+    [l, h] marked (outside shaded) and the reset thresholds l − δ, h + δ dashed."""
     name = result.setup.names[j]
     t = result.t_s
     est, true = result.estimates[:, j], result.true_parameters[:, j]
-    ax.plot(*decimate(t, est), label=f"estimate {_tex(name, hat=True)}", **_EST)
-    ax.step(*steps(t, true), where="post", label=f"true {_tex(name)}", **_TRUE)
+    ax.plot(*decimate(t, est), label=f"estimate of {name}", **_EST)
+    ax.step(*steps(t, true), where="post", label=f"true {name}", **_TRUE)
     if bounds:
         c = result.setup.scenario["controller"]
         lo, hi = c["bounds"][name]
         d = c["delta"]
         y0, y1 = ax.get_ylim()  # the data's own range
-        ax.axhspan(lo, hi, color="C2", alpha=0.08, lw=0, label="bounds [l, h]")
+        far = 1e3 * (abs(lo) + abs(hi) + 1.0)  # "infinitely" beyond the bounds; ylim is set below
+        ax.axhspan(lo - far, lo, color="C3", alpha=0.1, lw=0, label="outside bounds [l, h]")
+        ax.axhspan(hi, hi + far, color="C3", alpha=0.1, lw=0)
         for y in (lo - d, hi + d):
-            ax.axhline(y, color="C2", ls="--", lw=0.8)
-        ax.plot([], [], color="C2", ls="--", lw=0.8, label="reset at l − δ, h + δ")
+            ax.axhline(y, color="C3", ls="--", lw=0.8)
+        ax.plot([], [], color="C3", ls="--", lw=0.8, label="reset at l − δ, h + δ")
         # Show a threshold when the estimate comes near it; a far one would flatten the curve.
         near = y1 - y0
         ax.set_ylim(min(y0, lo - 1.5 * d) if lo - d > y0 - near else y0,
                     max(y1, hi + 1.5 * d) if hi + d < y1 + near else y1)
+    _events(ax, result, text=False)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{name} ({unit(name)})")
     ax.set_xlim(0.0, _duration(result))
@@ -154,7 +157,8 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     sub = _subtitle(result)
     paths: list[Path] = []
 
-    # Figures 3–6: one estimate each, against the true value.
+    # Figures 3–6: one estimate each, against the true value. Titles are placed at a fixed
+    # y=1.0 throughout: automatic placement measures every tick label, ~0.03 s an axes.
     for name, (num, fname) in PARAMETER_FIGURES.items():
         if name not in names:
             continue
@@ -162,7 +166,7 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
         ax = fig.add_subplot()
         _estimate(ax, result, names.index(name))
         ax.legend(loc="best")
-        ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10)
+        ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10, y=1.0)
         paths.append(_save(fig, out_dir / fname))
 
     # Figures 7–8: servo error of each joint.
@@ -173,7 +177,7 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
         ax = fig.add_subplot()
         _error_axes(ax, result, j)
         ax.set_xlabel("t (s)")
-        ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10)
+        ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10, y=1.0)
         paths.append(_save(fig, out_dir / fname))
 
     # All estimates in a grid, with bounds and reset thresholds.
@@ -182,25 +186,25 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     cols = 2
     rows = -(-r // cols)
     h = 2.5 * rows + 1.2
-    fig = _figure(11, h, left=0.07, right=0.98, top=1 - 0.55 / h, bottom=0.75 / h, hspace=0.35, wspace=0.2)
+    fig = _figure(11, h, left=0.07, right=0.98, top=1 - 0.65 / h, bottom=0.75 / h, hspace=0.3, wspace=0.2)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     for j, name in enumerate(names):
         _estimate(axes[j], result, j, bounds=True)
         lo, hi = c["bounds"][name]
-        axes[j].set_title(f"{name} ({unit(name)}),  bounds [{lo:g}, {hi:g}]", fontsize=10)
+        axes[j].set_title(f"{name} ({unit(name)}),  bounds [{lo:g}, {hi:g}]", fontsize=10, y=1.0)
         if j < r - cols:
             axes[j].set_xlabel("")
     for ax in axes[r:]:
         ax.set_visible(False)
     handles, _ = axes[0].get_legend_handles_labels()
-    fig.legend(handles, ["estimate", "true value", "bounds [l, h]", f"reset thresholds l − δ, h + δ (δ = {c['delta']:g})"],
-               loc="lower center", ncol=4, frameon=False)
+    labels = ["estimate", "true value", "outside the bounds [l, h]", f"reset thresholds l − δ, h + δ (δ = {c['delta']:g})"]
+    fig.legend(handles, labels, loc="lower center", ncol=4, frameon=False)
     fig.suptitle(f"Parameter estimates vs true values — {sub}", fontsize=11)
     paths.append(_save(fig, out_dir / "estimates.png"))
 
     # Both joints' servo error.
     h = 2.4 * n + 0.9
-    fig = _figure(9, h, left=0.1, right=0.97, top=1 - 0.45 / h, bottom=0.5 / h, hspace=0.12)
+    fig = _figure(9, h, left=0.11, right=0.97, top=1 - 0.45 / h, bottom=0.5 / h, hspace=0.12)
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
     for j, ax in enumerate(axes):
         _error_axes(ax, result, j)
@@ -215,10 +219,9 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
 
 def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
     """Servo error of joint ``j`` with its tail RMS in the legend."""
-    tail_s = result.setup.scenario["output"]["tail_s"]
-    rms = tail_rms(result)[j]
+    rms, tail_s = tail_rms(result)
     ax.plot(*decimate(result.t_s, result.error_rad[:, j]), color=_ADAPT, lw=1.0,
-            label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms:.2e} rad)")
+            label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms[j]:.2e} rad)")
     ax.axhline(0.0, color="k", lw=0.6, zorder=0)
     _events(ax, result)
     ax.set(ylabel=f"e{j + 1} (rad)", xlim=(0.0, _duration(result)))
@@ -227,42 +230,51 @@ def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
 
 
 def moving_rms(e: np.ndarray, window: int) -> np.ndarray:
-    """RMS of ``e`` over a trailing window of ``window`` samples (shorter at the start)."""
+    """RMS of ``e`` over a centred window of ``window`` samples (shorter at the ends)."""
+    n = len(e)
     c = np.concatenate([[0.0], np.cumsum(e * e)])
-    i = np.arange(1, len(e) + 1)
-    lo = np.maximum(0, i - window)
-    return np.sqrt(np.maximum(c[i] - c[lo], 0.0) / (i - lo))
+    start = np.arange(n) - window // 2
+    a, b = np.clip(start, 0, n), np.clip(start + window, 0, n)
+    return np.sqrt(np.maximum(c[b] - c[a], 0.0) / np.maximum(b - a, 1))
 
 
 def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
     """Adaptive vs non-adaptive servo error per joint: linear on top; below, on a log scale,
-    |e| (faint) and its RMS over a trailing window (bold), so a 100x gap reads at a glance."""
+    |e| (faint) and its RMS over a centred window (bold), so a 100x gap reads at a glance."""
     n = result.error_rad.shape[1]
-    tail_s = result.setup.scenario["output"]["tail_s"]
-    window_s = 0.5
+    tail_s = tail_rms(result)[1]
+    window_s = min(0.5, _duration(result) / 20)  # RMS window of the log panel
     t_end = max(_duration(result), _duration(baseline))
     runs = [(baseline, "non-adaptive", _BASE), (result, "adaptive", _ADAPT)]  # adaptive drawn on top
-    fig = _figure(6.5 * n, 7.5, left=0.08, right=0.98, top=0.83, bottom=0.07, hspace=0.08, wspace=0.2)
+    fig = _figure(6.5 * n, 7.5, left=0.08, right=0.98, top=0.85, bottom=0.07, hspace=0.08, wspace=0.2)
     axes = fig.subplots(2, n, sharex=True, squeeze=False)
     for j in range(n):
         lin, log = axes[0, j], axes[1, j]
+        floor = np.inf  # lowest windowed RMS: the log axis need not go much below it
         for run, label, color in runs:
             t, e = run.t_s, run.error_rad[:, j]
-            rms = tail_rms(run)[j]
-            lin.plot(*decimate(t, e), color=color, lw=1.0, label=f"{label}: RMS last {tail_s:g} s = {rms:.2e} rad")
+            rms, run_tail_s = tail_rms(run)
+            lin.plot(*decimate(t, e), color=color, lw=1.0,
+                     label=f"{label}: RMS last {run_tail_s:g} s = {rms[j]:.2e} rad")
             log.plot(*peaks(t, np.abs(e)), color=color, lw=0.6, alpha=0.3)
             w = max(1, int(round(window_s / run.setup.period_s)))
-            log.plot(*decimate(t, moving_rms(e, w)), color=color, lw=1.6, label=f"{label}, RMS over {window_s:g} s")
+            m = moving_rms(e, w)
+            log.plot(*decimate(t, m), color=color, lw=1.6, label=f"{label}, RMS over {window_s:g} s")
+            if np.any(m > 0):
+                floor = min(floor, float(m[m > 0].min()))
         for ax in (lin, log):
             ax.axvspan(_duration(result) - tail_s, _duration(result), color="0.5", alpha=0.12, lw=0)
-            _events(ax, result)
+            _events(ax, result, text=ax is lin)
             ax.grid(True, alpha=0.3)
             ax.set_xlim(0.0, t_end)
         lin.axhline(0.0, color="k", lw=0.6, zorder=0)
         lin.set_ylabel(f"e{j + 1} (rad)")
         lin.legend(title=f"joint {j + 1}", loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, frameon=False)
         log.set_yscale("log", nonpositive="mask")
+        log.yaxis.set_minor_locator(NullLocator())  # minor log ticks: many, slow, not needed
         log.set(xlabel="t (s)", ylabel=f"|e{j + 1}| (rad)")
+        if np.isfinite(floor):
+            log.set_ylim(bottom=max(log.get_ylim()[0], floor / 10))
         log.legend(loc="lower left", fontsize=8)
     fig.suptitle(f"Adaptive vs non-adaptive computed torque — scenario {result.setup.scenario['name']!r}"
                  f"  (shaded: last {tail_s:g} s)", fontsize=11)

@@ -1,0 +1,112 @@
+"""canarm.plots: the PNGs of a run (figures 3–8 of the paper, the estimate grid, the baseline
+comparison), from a short real lockstep run."""
+
+from __future__ import annotations
+
+import dataclasses
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canarm import scenario
+from canarm.lockstep import RunResult, run_lockstep
+from canarm.plots import decimate, moving_rms, steps, write_plots
+
+PAPER_FIGURES = ["fig3_m1.png", "fig4_m2.png", "fig5_k1.png", "fig6_k2.png", "fig7_e1.png", "fig8_e2.png"]
+RUN_FIGURES = [*PAPER_FIGURES, "estimates.png", "servo_error.png"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunResult, RunResult]:
+    tmp = tmp_path_factory.mktemp("run")
+    s = scenario.load("paper", ["timing.duration_s=0.5"])
+    result = run_lockstep(s, tmp)
+    (tmp / "b").mkdir()
+    baseline = run_lockstep(s, tmp / "b", adaptive=False)
+    assert result.status == baseline.status == "completed"
+    return result, baseline
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data.startswith(b"\x89PNG\r\n\x1a\n"), f"{path.name} is not a PNG"
+    assert data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+def check_pngs(paths: list[Path], out: Path, names: list[str]) -> None:
+    assert paths == [out / n for n in names]
+    for p in paths:
+        assert p.is_file()
+        assert p.stat().st_size > 10_000, f"{p.name}: {p.stat().st_size} bytes"
+        w, h = png_size(p)
+        assert w >= 600 and h >= 400, f"{p.name}: {w}x{h}"
+
+
+def test_with_baseline(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    result, baseline = runs
+    paths = write_plots(tmp_path, result, baseline)
+    check_pngs(paths, tmp_path, [*RUN_FIGURES, "baseline_comparison.png"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in paths)
+
+
+def test_without_baseline_and_repeatable(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    result, _ = runs
+    first = write_plots(tmp_path, result)
+    check_pngs(first, tmp_path, RUN_FIGURES)
+    assert write_plots(tmp_path, result) == first  # no global figure state left behind
+
+
+def test_non_adaptive_run_alone(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    _, baseline = runs
+    check_pngs(write_plots(tmp_path, baseline), tmp_path, RUN_FIGURES)
+
+
+def truncated(result: RunResult, k: int) -> RunResult:
+    return dataclasses.replace(
+        result, t_s=result.t_s[:k], estimates=result.estimates[:k], error_rad=result.error_rad[:k],
+        position_rad=result.position_rad[:k], torque_Nm=result.torque_Nm[:k],
+        true_parameters=result.true_parameters[:k], cycles_done=k)
+
+
+@pytest.mark.parametrize("k", [0, 1])
+def test_too_short_to_plot(runs: tuple[RunResult, RunResult], tmp_path: Path, k: int) -> None:
+    result, baseline = runs
+    assert write_plots(tmp_path, truncated(result, k), baseline) == []
+    assert write_plots(tmp_path, RunResult(setup=result.setup, adaptive=True)) == []
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_short_baseline_is_skipped(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    result, baseline = runs
+    check_pngs(write_plots(tmp_path, result, truncated(baseline, 1)), tmp_path, RUN_FIGURES)
+
+
+def test_decimate_bounds_points_and_keeps_extremes() -> None:
+    t = np.arange(30_000) * 1e-3
+    y = np.sin(t)
+    y[12_345] = 50.0  # a one-cycle spike
+    y[20_001] = -50.0
+    tt, yy = decimate(t, y, 5000)
+    assert len(tt) == len(yy) <= 5000
+    assert yy.max() == 50.0 and yy.min() == -50.0
+    assert np.all(np.diff(tt) >= 0)
+    short = np.arange(10.0)
+    assert decimate(short, short)[1] is short
+
+
+def test_steps_is_exact() -> None:
+    t = np.arange(10.0)
+    v = np.array([4.0] * 5 + [6.0] * 5)
+    ts, vs = steps(t, v)
+    assert ts.tolist() == [0.0, 5.0, 9.0] and vs.tolist() == [4.0, 6.0, 6.0]
+
+
+def test_moving_rms() -> None:
+    e = np.full(100, -2.0)
+    assert np.allclose(moving_rms(e, 10), 2.0)
+    x = np.random.default_rng(0).normal(size=1000)
+    m = moving_rms(x, 50)
+    assert m[500] == pytest.approx(np.sqrt(np.mean(x[475:525] ** 2)))
