@@ -86,13 +86,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         from .plots import write_plots
 
         write_plots(out, result, baseline)
+    if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
+        print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
+        return EXIT_USAGE
     print(summary_table(report))
     print(f"outputs: {out}/ (report.json, trace.csv, bus.log{', plots' if s['output']['plots'] else ''})")
     if result.status == "interrupted" or (baseline is not None and baseline.status == "interrupted"):
         return EXIT_INTERRUPTED
-    if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
-        print(f"canarm: error: {result.error}", file=sys.stderr)
-        return EXIT_USAGE
     return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
 
 

@@ -185,11 +185,13 @@ class FaultInjector(can.BusABC):
                 self._event(now, node, "duplicate", label)
             elif f.kind == "corrupt" and msg.dlc:
                 data = bytearray(msg.data)
+                flipped = []
                 for _ in range(f.bits):
                     bit = rng.randrange(8 * len(data))
                     data[bit // 8] ^= 1 << (bit % 8)
+                    flipped.append(f"byte {bit // 8} bit {bit % 8}")
                 msg = _with_data(msg, bytes(data))
-                self._event(now, node, "corrupt", f"{label}: {f.bits} bit(s) flipped")
+                self._event(now, node, "corrupt", f"{label}: flipped {', '.join(flipped)}")
             elif f.kind == "wrong_length":
                 n0 = len(msg.data)
                 shorter = n0 == 8 or (n0 > 0 and rng.random() < 0.5)

@@ -76,7 +76,7 @@ def run_lockstep(
         for inj in injectors:
             inj.pump(t)
         loop.sync(t)
-        node.poll_until_sync()
+        node.poll()
         sim.tick(t)
         master.poll()
         loop.after_feedback(t)

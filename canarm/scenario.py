@@ -347,6 +347,20 @@ def _cross_checks(s: dict) -> None:
             f"drive.max_torque_Nm: {d['max_torque_Nm']:g} Nm does not fit the i16 per-mille target torque "
             f"of a {d['rated_torque_Nm']:g} Nm rated drive (max {d['rated_torque_Nm'] * 32.767:g} Nm)"
         )
+    import can
+
+    b = s["bus"]
+    if b["interface"] not in can.interfaces.VALID_INTERFACES:
+        raise ScenarioError(f"bus.interface: unknown python-can interface {b['interface']!r} "
+                            f"(known: {', '.join(sorted(can.interfaces.VALID_INTERFACES))})")
+    from protocol.busload import load_for_cycle
+
+    load = load_for_cycle(len(b["nodes"]), s["timing"]["rate_hz"], b["tpdo2_every"], b["bitrate"])
+    if load > 100.0:
+        raise ScenarioError(
+            f"timing.rate_hz: {s['timing']['rate_hz']:g} Hz with {len(b['nodes'])} drives needs {load:.0f} % of a "
+            f"{b['bitrate']:g} bit/s bus (worst-case stuffing); lower the rate or raise bus.bitrate"
+        )
     if s["trajectory"]["kind"] == "sines" and not any(s["trajectory"]["sines"]):
         raise ScenarioError("trajectory.sines: kind 'sines' needs at least one term")
 

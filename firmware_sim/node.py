@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import can
 
-from protocol.frames import Function
-
 from .drive import DriveSimulator
 
 
@@ -37,18 +35,3 @@ class SimBusNode:
             msg = recv(0.0)
         self.rx += n
         return n
-
-    def poll_until_sync(self) -> None:
-        """Lockstep: handle frames up to and including the next SYNC (nothing follows a SYNC
-        until the drives answer it, so this saves the empty read that ends `poll`)."""
-        recv = self.bus.recv
-        handle = self.sim.handle
-        sync_id = Function.SYNC
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                return
-            self.rx += 1
-            handle(msg.arbitration_id, msg.data, msg.timestamp, None, msg.is_error_frame)
-            if msg.arbitration_id == sync_id:
-                return

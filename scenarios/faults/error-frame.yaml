@@ -1,0 +1,6 @@
+# Error frames on the bus after 1 % of the controller's frames: counted by both nodes, no
+# reaction (a CAN controller retransmits; only bus-off is fatal).
+name: faults/error-frame
+timing: {duration_s: 3}
+faults:
+  - {kind: error_frame, from: controller, probability: 0.01}
