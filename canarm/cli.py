@@ -8,15 +8,20 @@ its report and closes its logs, then exits 130.
 from __future__ import annotations
 
 import argparse
-import signal
+import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING
 
 from controller.adaptive import ConfigurationError
 
 from . import scenario as scn
+from .interrupt import StopFlag, stop_on_signals
+
+if TYPE_CHECKING:
+    from .realtime import RealtimeOptions
 
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
@@ -31,10 +36,6 @@ class UsageError(Exception):
 class _ArgumentParser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line and exit 2, like every other usage error
         self.exit(EXIT_USAGE, f"canarm: error: {message} (see {self.prog} --help)\n")
-
-
-def _raise_interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _out_dir(requested: str | None, name: str) -> Path:
@@ -58,6 +59,22 @@ def _load(args: argparse.Namespace) -> dict:
     overrides = list(args.set or [])
     if getattr(args, "duration", None) is not None:
         overrides.append(f"timing.duration_s={args.duration}")
+    # --interface/--channel/--bitrate override bus.*; quoted, so that a channel stays a string
+    for flag, key in (("interface", "bus.interface"), ("channel", "bus.channel")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides.append(f"{key}={json.dumps(value)}")
+    if getattr(args, "bitrate", None) is not None:
+        overrides.append(f"bus.bitrate={args.bitrate}")
+    options = {}
+    for text in getattr(args, "bus_option", None) or []:
+        key, sep, raw = text.partition("=")
+        if not sep or not key.strip():
+            raise UsageError(f"--bus-option {text!r}: expected KEY=VALUE")
+        options[key.strip()] = scn.parse_override(f"bus.options.{key.strip()}={raw}")[1]
+    if options:
+        base = scn.load(args.scenario, overrides)["bus"]["options"]
+        overrides.append("bus.options=" + json.dumps({**base, **options}))
     return scn.load(args.scenario, overrides)
 
 
@@ -70,16 +87,21 @@ def cmd_run(args: argparse.Namespace) -> int:
         s["output"]["compare_baseline"] = True
     if args.no_plots:
         s["output"]["plots"] = False
-    if s["timing"]["mode"] != "lockstep":
-        raise UsageError(f"timing.mode: {s['timing']['mode']!r} is not available in this version (only 'lockstep')")
+    if args.realtime or s["timing"]["mode"] == "realtime":
+        s["timing"]["mode"] = "realtime"
+        return _realtime(args, s, with_sim=True)
+    if any(getattr(args, f, None) is not None for f in ("interface", "channel", "bitrate")) or args.bus_option:
+        raise UsageError("--interface, --channel, --bitrate and --bus-option need --realtime "
+                         "(lockstep runs on private in-process virtual buses)")
     out = _out_dir(args.out, s["name"])
     progress = None if args.quiet else sys.stderr
-    result = run_lockstep(s, out, progress=progress, label=s["name"])
+    result = run_lockstep(s, out, progress=progress, label=s["name"], stop=args.stop)
     baseline = None
     if s["output"]["compare_baseline"] and result.adaptive and result.status == "completed":
         base_dir = out / "baseline"
         base_dir.mkdir(exist_ok=True)
-        baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress, label=f"{s['name']} (non-adaptive)")
+        baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress, label=f"{s['name']} (non-adaptive)",
+                                stop=args.stop)
     report = build_report(result, baseline)
     write_json(out / "report.json", report)
     if s["output"]["plots"] and result.cycles_done > 1 and result.status != "interrupted":
@@ -94,6 +116,138 @@ def cmd_run(args: argparse.Namespace) -> int:
     if result.status == "interrupted" or (baseline is not None and baseline.status == "interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
+
+
+def _rt_options(args: argparse.Namespace, s: dict, progress: object) -> RealtimeOptions:
+    from .realtime import RealtimeOptions
+
+    return RealtimeOptions(
+        realtime_settings=not args.no_rt,
+        priority=args.priority,
+        controller_cpu=None if args.no_cpu else (-1 if args.cpu is None else args.cpu),
+        sim_cpu=None if args.no_cpu else (-1 if getattr(args, "sim_cpu", None) is None else args.sim_cpu),
+        floor_cycles=args.floor_cycles,
+        idle_timeout_s=getattr(args, "idle_timeout", 2.0),
+        echo_wait_s=getattr(args, "echo_wait", 5.0),
+        progress=progress,  # type: ignore[arg-type]
+        label=s["name"],
+    )
+
+
+def _realtime_checks(s: dict) -> None:
+    """Before anything starts: the interface, the bus capacity, where udp frames go."""
+    from protocol.busload import load_for_cycle
+
+    from .realtime import check_interface, leaves_host_warning
+
+    b = s["bus"]
+    check_interface(b["interface"], b["channel"])
+    if s.get("faults"):
+        raise UsageError("faults: fault injection runs in lockstep only; remove the faults for --realtime")
+    load = load_for_cycle(len(b["nodes"]), s["timing"]["rate_hz"], b["tpdo2_every"], b["bitrate"])
+    if load > 100.0:  # the scenario's own check refuses this too; kept here for mappings built in code
+        raise UsageError(f"timing.rate_hz: {s['timing']['rate_hz']:g} Hz needs {load:.1f} % of a {b['bitrate']:g} bit/s bus")
+    if load > 80.0:
+        print(f"canarm: warning: {s['timing']['rate_hz']:g} Hz with {len(b['nodes'])} drives needs {load:.1f} % of a "
+              f"{b['bitrate']:g} bit/s bus (worst-case stuffing): little headroom on a real bus", file=sys.stderr)
+    warning = leaves_host_warning(b["interface"])
+    if warning:
+        print(f"canarm: warning: {warning}", file=sys.stderr)
+
+
+def _realtime(args: argparse.Namespace, s: dict, *, with_sim: bool) -> int:
+    """``canarm run --realtime`` (with_sim) and ``canarm control``."""
+    from .realtime import run_realtime
+    from .report import summary_table, write_json
+    from .rt_report import markdown, summary_lines
+    from .rt_report import write_plots as write_timing_plots
+
+    if s["output"]["compare_baseline"]:
+        raise UsageError("--compare-baseline runs in lockstep only")
+    _realtime_checks(s)
+    out = _out_dir(args.out, s["name"])
+    progress = None if args.quiet else sys.stderr
+    report, run = run_realtime(s, out, opts=_rt_options(args, s, progress), with_sim=with_sim)
+    result = run.result
+    write_json(out / "report.json", report)
+    (out / "report.md").write_text(markdown(report))
+    plots = s["output"]["plots"] and result.status != "interrupted"
+    if plots:
+        write_timing_plots(out, run)
+        if result.cycles_done > 1:
+            from .plots import write_plots
+
+            write_plots(out, result, None)
+    if result.status == "bringup_failed":
+        print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
+        return EXIT_USAGE
+    print(summary_table(report))
+    print("\n".join(summary_lines(report)))
+    files = "report.json, report.md, trace.csv, bus.log" + (", sim.json" if with_sim else "") + (", plots" if plots else "")
+    print(f"outputs: {out}/ ({files})")
+    if result.status == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
+
+
+def cmd_control(args: argparse.Namespace) -> int:
+    s = _load(args)
+    s["timing"]["mode"] = "realtime"
+    if args.no_plots:
+        s["output"]["plots"] = False
+    return _realtime(args, s, with_sim=False)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from . import timing as tm
+    from .realtime import (
+        IN_PROCESS_INTERFACES,
+        READY_LINE,
+        SIM_JSON,
+        StopFlag,
+        check_interface,
+        leaves_host_warning,
+        log_channel,
+        open_bus,
+        run_sim,
+    )
+    from .setup import build
+
+    s = _load(args)
+    b = s["bus"]
+    check_interface(b["interface"], b["channel"])
+    if b["interface"] in IN_PROCESS_INTERFACES:
+        raise UsageError(f"bus.interface {b['interface']!r} lives inside one process: use canarm run --realtime, "
+                         "which runs the drives as a thread")
+    setup = build(s)
+    if args.json:
+        json_path = Path(args.json)
+        if not json_path.parent.is_dir():
+            raise UsageError(f"--json {args.json}: no such directory {str(json_path.parent)!r}")
+    else:
+        json_path = _out_dir(args.out, f"{s['name']}-sim") / SIM_JSON
+    if not args.quiet:
+        warning = leaves_host_warning(b["interface"])
+        if warning:
+            print(f"canarm: warning: {warning}", file=sys.stderr)
+    bus = open_bus(b)
+    _, auto_cpu = tm.default_cpus()
+    cpu = None if args.no_cpu else (auto_cpu if args.cpu is None else args.cpu)
+    try:
+        with StopFlag() as stop, tm.RealtimeSettings(enabled=not args.no_rt, priority=args.priority, cpu=cpu) as rts:
+            def ready() -> None:
+                print(f"{READY_LINE} on {b['interface']} {b['channel']}, nodes {b['nodes']}, {s['timing']['rate_hz']:g} Hz",
+                      flush=True)
+
+            out = run_sim(setup, bus, channel_name=log_channel(b["channel"]), stop=stop,
+                          idle_timeout_s=args.idle_timeout, parent_pid=args.exit_with_parent, on_ready=ready,
+                          settings=rts.as_list(), interface=b["interface"], channel=b["channel"],
+                          progress=None if args.quiet else sys.stderr, json_path=json_path)
+    finally:
+        bus.shutdown()
+    if not args.quiet:
+        print(f"drive side report: {json_path}")
+    return EXIT_OK if out["status"] == "stopped" else EXIT_RUN_FAILED
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -147,6 +301,25 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
                    help="override a scenario key, e.g. --set controller.kp=[50,50] (repeatable; YAML-typed)")
 
 
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--interface", metavar="I", help="python-can interface: virtual, udp_multicast, socketcan, ... "
+                   "(overrides bus.interface)")
+    p.add_argument("--channel", metavar="C", help="its channel, e.g. vcan0 or 239.74.163.2 (overrides bus.channel)")
+    p.add_argument("--bitrate", type=int, metavar="B", help="bit/s, for the load figure and hardware interfaces "
+                   "(overrides bus.bitrate)")
+    p.add_argument("--bus-option", action="append", metavar="KEY=VALUE",
+                   help="an option passed to python-can's Bus (repeatable; YAML-typed; merged into bus.options)")
+
+
+def _rt_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority when permitted (default 80)")
+    p.add_argument("--cpu", type=int, metavar="N", help="pin the controller to CPU N (default: the last CPU)")
+    p.add_argument("--no-cpu", action="store_true", help="do not pin to CPUs")
+    p.add_argument("--no-rt", action="store_true", help="do not try SCHED_FIFO, CPU affinity, mlockall, timer slack")
+    p.add_argument("--floor-cycles", type=int, metavar="N",
+                   help="cycles of each floor probe (wake-up, echo); default: as many as the run; 0: none")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = _ArgumentParser(prog="canarm", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
@@ -159,7 +332,40 @@ def make_parser() -> argparse.ArgumentParser:
                    help="also run the non-adaptive computed-torque baseline and compare tracking")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress line")
+    p.add_argument("--realtime", action="store_true",
+                   help="real time on wall-clock deadlines (also: timing.mode: realtime); the drives run as a "
+                        "child process (a thread on the virtual interface)")
+    _bus_args(p)
+    _rt_args(p)
+    p.add_argument("--sim-cpu", type=int, metavar="N", help="CPU for the drive simulator (default: the first)")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("sim", help="run the simulated drives alone on a bus, for a controller in another process")
+    _scenario_args(p)
+    _bus_args(p)
+    p.add_argument("--out", metavar="DIR", help="output directory for sim.json (default: runs/<time>-<scenario>-sim/)")
+    p.add_argument("--json", metavar="FILE", help="write the drive side's report here instead")
+    p.add_argument("--idle-timeout", type=float, default=2.0, metavar="S",
+                   help="exit after S seconds without SYNC, once SYNCs have started (default 2)")
+    p.add_argument("--exit-with-parent", type=int, metavar="PID", help=argparse.SUPPRESS)
+    p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority when permitted (default 80)")
+    p.add_argument("--cpu", type=int, metavar="N", help="pin to CPU N (default: the first CPU)")
+    p.add_argument("--no-cpu", action="store_true", help="do not pin to a CPU")
+    p.add_argument("--no-rt", action="store_true", help="do not try SCHED_FIFO, CPU affinity, mlockall")
+    p.add_argument("--quiet", "-q", action="store_true", help="no messages but errors")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("control", help="run the real-time controller alone, against drives in another process")
+    _scenario_args(p)
+    p.add_argument("--out", metavar="DIR", help="output directory (default: runs/<time>-<scenario>/)")
+    p.add_argument("--duration", type=float, metavar="S", help="shorthand for --set timing.duration_s=S")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line")
+    p.add_argument("--echo-wait", type=float, default=5.0, metavar="S",
+                   help="how long to look for the echo peer (canarm sim) before the echo floor is skipped (default 5)")
+    _bus_args(p)
+    _rt_args(p)
+    p.set_defaults(func=cmd_control, compare_baseline=False)
 
     p = sub.add_parser("validate", help="check a scenario (and --set overrides) without running it")
     _scenario_args(p)
@@ -177,6 +383,10 @@ def make_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (default 3)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--no-realtime", dest="realtime", action="store_false",
+                   help="skip the real-time figures (loop jitter, round trip, highest rate)")
+    p.add_argument("--realtime-seconds", type=float, default=10.0, metavar="S",
+                   help="length of each real-time run and of each rate tried (default 10)")
     p.set_defaults(func=cmd_bench)
     return parser
 
@@ -184,9 +394,11 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    # Ctrl-C / SIGTERM only set this flag; the running loop sees it and shuts the drives down.
+    args.stop = StopFlag()
     try:
-        return args.func(args)
+        with stop_on_signals(args.stop):
+            return args.func(args)
     except (scn.ScenarioError, ConfigurationError, UsageError) as exc:
         print(f"canarm: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -195,8 +407,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         return EXIT_OK
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

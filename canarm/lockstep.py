@@ -23,6 +23,7 @@ from controller.linalg import NotPositiveDefiniteError
 from firmware_sim.node import SimBusNode
 
 from .faults import FaultInjector
+from .interrupt import StopFlag
 from .loop import BringupError, ControllerLoop, RunError, RunResult
 from .setup import build
 
@@ -38,12 +39,14 @@ def run_lockstep(
     adaptive: bool | None = None,
     progress: TextIO | None = None,
     label: str = "lockstep",
+    stop: StopFlag | None = None,
 ) -> RunResult:
     """Run one scenario in lockstep; ``out_dir`` gets ``trace.csv`` and ``bus.log``.
 
-    Whatever ends the run, the drives are shut down as the master does it (torque ramped to
-    zero, Shutdown, NMT stop) and the outputs are flushed: a KeyboardInterrupt (Ctrl-C, or
-    SIGTERM as the CLI maps it) marks the result ``interrupted`` instead of propagating.
+    Whatever ends the run, the outputs are flushed.  At the end of the run, and when ``stop``
+    is set (the CLI sets it on Ctrl-C or SIGTERM), the drives are shut down as the master does
+    it: torque ramped to zero, Shutdown, NMT stop; the result is then ``interrupted``.  A
+    KeyboardInterrupt (a second signal) skips that and only closes the outputs.
     """
     setup = build(scenario)
     s = setup.scenario
@@ -64,7 +67,7 @@ def run_lockstep(
     node = SimBusNode(sim_bus, sim, channel_name)
     try:
         loop = ControllerLoop(setup, ctrl_bus, out_dir, adaptive=adaptive, channel_name=channel_name,
-                              progress=progress, label=label)
+                              progress=progress, label=label, stop=stop)
     except BaseException:
         ctrl_bus.shutdown()
         sim_bus.shutdown()
@@ -83,14 +86,8 @@ def run_lockstep(
 
     try:
         sim.start(0.0)
-        try:
-            while not loop.done:
-                cycle()
-        except KeyboardInterrupt:
-            loop.fail("interrupted", f"interrupted at cycle {loop.result.cycles_done} of {setup.cycles}")
-            loop.interrupt()
-            while not loop.done:  # the safe shutdown takes a few cycles; a second Ctrl-C cuts it short
-                cycle()
+        while not loop.done:
+            cycle()
         clock.now = loop.c * period
         node.poll()  # the drives hear the last frames (Shutdown, NMT stop)
         sim.tick(clock.now)
@@ -103,7 +100,7 @@ def run_lockstep(
     except RunError as exc:
         loop.fail("failed", str(exc))
     except KeyboardInterrupt:
-        loop.fail("interrupted", f"interrupted again during shutdown at bus time {clock.now:.3f} s")
+        loop.fail("interrupted", f"hard interrupt at bus time {clock.now:.3f} s: drives not shut down by the master")
     finally:
         sim.stop(clock.now)
         result = loop.close()

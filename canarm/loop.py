@@ -22,6 +22,7 @@ from controller.node import CanMaster
 from protocol.cia402 import ControlCommand, PowerState
 from protocol.frames import NmtCommand
 
+from .interrupt import StopFlag
 from .setup import RunSetup
 
 class RunError(RuntimeError):
@@ -158,9 +159,11 @@ class ControllerLoop:
         channel_name: str | None = None,
         progress: TextIO | None = None,
         label: str = "run",
+        stop: StopFlag | None = None,
     ) -> None:
         s = setup.scenario
         c = s["controller"]
+        self.stop = stop
         self.setup = setup
         self.period_s = setup.period_s
         self.n_cycles = setup.cycles
@@ -277,6 +280,9 @@ class ControllerLoop:
     def after_feedback(self, t_bus: float, measured_period_s: float | None = None) -> None:
         """The feedback of this cycle's SYNC is in: one step of the run."""
         m = self.master
+        if self.stop and self.phase not in (Phase.SHUTDOWN, Phase.DONE):
+            self.fail("interrupted", f"{self.stop.reason} at cycle {self.result.cycles_done} of {self.n_cycles}")
+            self.interrupt(self.stop.reason or "interrupted")
         emcy = self._drain_emcy()
         phase = self.phase
         if phase is Phase.BOOT:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -29,7 +30,7 @@ class ScenarioError(ValueError):
 DEFAULTS: dict[str, Any] = {
     "name": "paper",
     "seed": 0,
-    "timing": {"rate_hz": 1000.0, "duration_s": 30.0, "mode": "lockstep"},
+    "timing": {"rate_hz": 1000.0, "duration_s": 30.0, "mode": "lockstep", "spin_us": 200.0},
     "bus": {
         "interface": "virtual",
         "channel": "canarm",
@@ -84,6 +85,9 @@ def _fail(key: str, expected: str, got: Any) -> ScenarioError:
     return ScenarioError(f"{key}: expected {expected}, got {got!r}")
 
 
+_SCIENTIFIC = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
 def _number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, integer: bool = False) -> Callable:
     desc = "an integer" if integer else "a number"
     if lo is not None:
@@ -92,6 +96,8 @@ def _number(lo: float | None = None, hi: float | None = None, *, lo_open: bool =
         desc += f" <= {hi:g}"
 
     def check(key: str, v: Any, _s: Mapping) -> float | int:
+        if isinstance(v, str) and _SCIENTIFIC.match(v):
+            v = float(v)  # YAML 1.1 reads 1e-4 (no dot) as a string; a user means the number
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise _fail(key, desc, v)
         if integer and not (isinstance(v, int) or float(v).is_integer()):
@@ -260,7 +266,8 @@ _nonneg = _number(0)
 SCHEMA: dict[str, Any] = {
     "name": _string,
     "seed": _number(0, 2**63 - 1, integer=True),
-    "timing": {"rate_hz": _number(1, 100_000), "duration_s": _positive, "mode": _choice("lockstep", "realtime")},
+    "timing": {"rate_hz": _number(1, 100_000), "duration_s": _positive, "mode": _choice("lockstep", "realtime"),
+               "spin_us": _number(0, 1_000_000)},
     "bus": {
         "interface": _string, "channel": _string, "bitrate": _number(1, 8_000_000, integer=True),
         "nodes": _nodes, "tpdo2_every": _number(1, 240, integer=True), "options": _options,
@@ -347,6 +354,7 @@ def _cross_checks(s: dict) -> None:
             f"drive.max_torque_Nm: {d['max_torque_Nm']:g} Nm does not fit the i16 per-mille target torque "
             f"of a {d['rated_torque_Nm']:g} Nm rated drive (max {d['rated_torque_Nm'] * 32.767:g} Nm)"
         )
+    _check_plant_stiffness(s)
     import can
 
     b = s["bus"]
@@ -363,6 +371,28 @@ def _cross_checks(s: dict) -> None:
         )
     if s["trajectory"]["kind"] == "sines" and not any(s["trajectory"]["sines"]):
         raise ScenarioError("trajectory.sines: kind 'sines' needs at least one term")
+
+
+def _check_plant_stiffness(s: Mapping) -> None:
+    """The regularized Coulomb term k tanh(qd / w_s) is stiff near zero velocity: its
+    eigenvalue is about k lambda_max(M^-1) / w_s.  RK4 is stable for h lambda < 2.78 on the
+    real axis; refuse a substep beyond 2 / lambda rather than integrate chatter."""
+    import numpy as np
+
+    arm, p = s["arm"], s["plant"]
+    model = MODELS[arm["model"]](l1_m=arm["l1_m"], l2_m=arm["l2_m"], g_mps2=arm["g_mps2"])
+    masses = [p[name] for name in model.parameter_names]
+    worst = 0.0
+    for angle in np.linspace(0.0, np.pi, 13):  # M depends on the relative joint angles only
+        q = [0.0] + [float(angle)] * (model.n_joints - 1)
+        worst = max(worst, float(np.max(np.linalg.eigvalsh(np.linalg.inv(np.array(model.mass_matrix(masses, q)))))))
+    k_max = max([p[name] for name in model.parameter_names if name.startswith("k")] + [0.0])
+    lam = k_max * worst / p["coulomb_smoothing_radps"]
+    if lam > 0 and p["max_substep_s"] * lam > 2.0:
+        raise ScenarioError(
+            f"plant.max_substep_s: {p['max_substep_s']:g} s is too long a substep for coulomb_smoothing_radps = "
+            f"{p['coulomb_smoothing_radps']:g} (stiffness {lam:.0f} 1/s): RK4 would chatter; use <= {2.0 / lam:.2g} s"
+        )
 
 
 def parse_override(text: str) -> tuple[str, Any]:

@@ -32,7 +32,7 @@ import numpy as np
 from protocol import frames as pf
 from protocol.cia402 import MODE_CST, ErrorCode, PowerState
 from protocol.errors import ProtocolError
-from protocol.frames import VELOCITY_UNIT_RADPS, Function, NmtCommand, NmtState
+from protocol.frames import Function, NmtCommand, NmtState
 from protocol.scaling import DriveScaling
 
 from .cia402 import PowerStateMachine
@@ -203,7 +203,6 @@ class DriveSimulator:
         self._by_node = {d.node: d for d in self.drives}
         self._tpdo1_ids = [pf.cob_id(Function.TPDO1, d.node) for d in self.drives]
         self._tpdo2_ids = [pf.cob_id(Function.TPDO2, d.node) for d in self.drives]
-        self._counts_per_rad = 1.0 / scaling.counts_to_rad(1)
 
     # ------------------------------------------------------------------ helpers
     def _event(self, t_s: float, node: int | None, kind: str, detail: str) -> None:
@@ -404,14 +403,12 @@ class DriveSimulator:
             return
         q, qd = self.plant.position, self.plant.velocity
         periodic = self.sync_count % self.tpdo2_every == 0
-        cpr = self._counts_per_rad
+        sc = self.scaling
         for d, cid, x, v in zip(self.drives, self._tpdo1_ids, q, qd):
             if d.nmt is NmtState.OPERATIONAL:
                 # A multi-turn counter wraps at i32, as an encoder's does; velocity saturates.
-                counts = (round(x * cpr) + 2**31) % 2**32 - 2**31
-                vel = round(v / VELOCITY_UNIT_RADPS)
-                vel = max(-(2**31), min(2**31 - 1, vel))
-                send(cid, pf.encode_tpdo1(pf.Tpdo1(d.node, counts, vel)), timestamp)
+                tpdo1 = pf.Tpdo1(d.node, sc.rad_to_counts_wrapping(x), sc.radps_to_velocity_saturating(v))
+                send(cid, pf.encode_tpdo1(tpdo1), timestamp)
         for d, cid in zip(self.drives, self._tpdo2_ids):
             if d.nmt is not NmtState.OPERATIONAL:
                 continue

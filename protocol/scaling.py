@@ -101,6 +101,11 @@ class DriveScaling:
             f"position {rad!r} rad is {scaled!r} counts, outside i32 [{_I32_MIN}, {_I32_MAX}]"
         )
 
+    def rad_to_counts_wrapping(self, rad: float) -> int:
+        """Encoder counts as a multi-turn counter reports them: wrapping at the i32 range
+        (±2^31 counts) instead of raising, as a drive's position actual value does."""
+        return (round(rad * self._counts_per_rad) - _I32_MIN) % 2**32 + _I32_MIN
+
     def counts_to_rad(self, counts: int) -> float:
         return counts * self._rad_per_count
 
@@ -114,6 +119,11 @@ class DriveScaling:
             f"velocity {radps!r} rad/s is {scaled!r} x 1e-6 rad/s, "
             f"outside i32 [{_I32_MIN}, {_I32_MAX}]"
         )
+
+    def radps_to_velocity_saturating(self, radps: float) -> int:
+        """Velocity actual value clamped to the i32 range instead of raising."""
+        raw = round(radps * self._raw_per_radps)
+        return _I32_MIN if raw < _I32_MIN else _I32_MAX if raw > _I32_MAX else raw
 
     def velocity_to_radps(self, raw: int) -> float:
         return raw * VELOCITY_UNIT_RADPS
