@@ -136,6 +136,16 @@ BAD_COMMAND_LINES = [
     (["--set", "noequals"], "noequals"),
     (["--set", "plant.events=[{t_s: 1, parameter: m9, value: 2}]"], "parameter"),
     (["--set", "drive.max_torque_Nm=5000"], "drive.max_torque_Nm"),
+    (["--set", "bus.interface=nosuch"], "bus.interface"),
+    (["--set", "timing.rate_hz=4000", "--set", "bus.bitrate=125000"], "timing.rate_hz"),  # the bus cannot carry it
+    (["--set", "plant.coulomb_smoothing_radps=1e-5"], "plant.max_substep_s"),  # RK4 would chatter
+    (["--set", "faults=[{kind: melt}]"], "faults[0].kind"),
+    (["--set", "faults=[{kind: cut, t_start_s: 1}]"], "faults[0].t_end_s"),
+    (["--set", "faults=[{kind: drop, probability: 2}]"], "faults[0].probability"),
+    (["--set", "faults=[{kind: drop, colour: red}]"], "faults[0].colour"),
+    (["--set", "drive.quick_stop_reaction=explode"], "drive.quick_stop_reaction"),
+    (["--set", "controller.max_missed_feedback=0"], "controller.max_missed_feedback"),
+    (["--set", "timing.duration_s=.inf"], "timing.duration_s"),
     (["no-such-scenario.yaml"], "no-such-scenario"),
     (["--bogus-flag"], "--bogus-flag"),
 ]
