@@ -13,6 +13,7 @@ The controller's model keeps the exact ``sgn``, as the paper's does.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -76,7 +77,9 @@ class ArmPlant:
                 return
             acc = self.locked_acceleration(locked)
             self.velocity = [0.0 if held else v for v, held in zip(self.velocity, locked)]
-        n = max(1, -int(-dt_s // self.max_substep_s))  # ceil without float surprises
+        # ceil, but a period that is the bound plus rounding noise (1e-3 from differenced
+        # timestamps is 0.0010000000000000009) stays one substep
+        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n
         q, qd = self.position, self.velocity
         half = 0.5 * h
