@@ -9,6 +9,7 @@ Fault reset acts on the rising edge of controlword bit 7 only.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Final
 
 from protocol.cia402 import CW_FAULT_RESET, Command, PowerState, decode_command, statusword_for
@@ -34,6 +35,18 @@ TRANSITIONS: Final[dict[tuple[PowerState, Command], tuple[PowerState, int]]] = {
     (S.FAULT, C.FAULT_RESET): (S.SWITCH_ON_DISABLED, 15),
 }
 
+#: The controlword bits that decide the command (bit 7 and the low nibble).
+_COMMAND_BITS: Final = 0x008F
+
+
+@lru_cache(maxsize=None)
+def _step(state: PowerState, word: int) -> tuple[Command, tuple[PowerState, int] | None]:
+    """The command a word means in a state, and the transition it takes (a table lookup,
+    memoized: a drive applies the same word every cycle)."""
+    cmd = decode_command(word, state)
+    return cmd, TRANSITIONS.get((state, cmd))
+
+
 @dataclass
 class PowerStateMachine:
     """One drive's state; `command` applies a controlword, `fault` the drive's own faults."""
@@ -45,10 +58,9 @@ class PowerStateMachine:
         """Apply a received controlword; returns the transition number taken, if any."""
         rising_reset = bool(controlword & CW_FAULT_RESET) and not self._last_controlword & CW_FAULT_RESET
         self._last_controlword = controlword
-        cmd = decode_command(controlword, self.state)
+        cmd, step = _step(self.state, controlword & _COMMAND_BITS)
         if cmd is Command.FAULT_RESET and not rising_reset:
             return None
-        step = TRANSITIONS.get((self.state, cmd))
         if step is None:
             return None
         self.state = step[0]
