@@ -159,7 +159,7 @@ def _realtime(args: argparse.Namespace, s: dict, *, with_sim: bool) -> int:
     """``canarm run --realtime`` (with_sim) and ``canarm control``."""
     from .realtime import run_realtime
     from .report import summary_table, write_json
-    from .rt_report import markdown, summary_lines
+    from .rt_report import markdown, summary_lines, write_timing_csv
     from .rt_report import write_plots as write_timing_plots
 
     if s["output"]["compare_baseline"]:
@@ -167,10 +167,12 @@ def _realtime(args: argparse.Namespace, s: dict, *, with_sim: bool) -> int:
     _realtime_checks(s)
     out = _out_dir(args.out, s["name"])
     progress = None if args.quiet else sys.stderr
-    report, run = run_realtime(s, out, opts=_rt_options(args, s, progress), with_sim=with_sim)
+    report, run = run_realtime(s, out, opts=_rt_options(args, s, progress), with_sim=with_sim,
+                               stop=getattr(args, "stop", None))
     result = run.result
     write_json(out / "report.json", report)
     (out / "report.md").write_text(markdown(report))
+    write_timing_csv(out, run)
     plots = s["output"]["plots"] and result.status != "interrupted"
     if plots:
         write_timing_plots(out, run)
@@ -183,7 +185,7 @@ def _realtime(args: argparse.Namespace, s: dict, *, with_sim: bool) -> int:
         return EXIT_USAGE
     print(summary_table(report))
     print("\n".join(summary_lines(report)))
-    files = "report.json, report.md, trace.csv, bus.log" + (", sim.json" if with_sim else "") + (", plots" if plots else "")
+    files = "report.json, report.md, timing.csv, trace.csv, bus.log" + (", sim.json" if with_sim else "") + (", plots" if plots else "")
     print(f"outputs: {out}/ ({files})")
     if result.status == "interrupted":
         return EXIT_INTERRUPTED
@@ -204,7 +206,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
         IN_PROCESS_INTERFACES,
         READY_LINE,
         SIM_JSON,
-        StopFlag,
         check_interface,
         leaves_host_warning,
         log_channel,
@@ -234,12 +235,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     _, auto_cpu = tm.default_cpus()
     cpu = None if args.no_cpu else (auto_cpu if args.cpu is None else args.cpu)
     try:
-        with StopFlag() as stop, tm.RealtimeSettings(enabled=not args.no_rt, priority=args.priority, cpu=cpu) as rts:
+        with tm.RealtimeSettings(enabled=not args.no_rt, priority=args.priority, cpu=cpu) as rts:
             def ready() -> None:
                 print(f"{READY_LINE} on {b['interface']} {b['channel']}, nodes {b['nodes']}, {s['timing']['rate_hz']:g} Hz",
                       flush=True)
 
-            out = run_sim(setup, bus, channel_name=log_channel(b["channel"]), stop=stop,
+            out = run_sim(setup, bus, channel_name=log_channel(b["channel"]), stop=args.stop,
                           idle_timeout_s=args.idle_timeout, parent_pid=args.exit_with_parent, on_ready=ready,
                           settings=rts.as_list(), interface=b["interface"], channel=b["channel"],
                           progress=None if args.quiet else sys.stderr, json_path=json_path)

@@ -193,7 +193,7 @@ class ControllerLoop:
         self._shutdown_i = 0
         self._stop_reason: str | None = None
         # Full-rate records in flat C arrays: an extend is ~10x cheaper than a numpy row write.
-        self._est, self._err, self._pos, self._tau, self._true = (array("d") for _ in range(5))
+        self._t, self._est, self._err, self._pos, self._tau, self._true = (array("d") for _ in range(6))
         self._to_nm = setup.scaling.permille_to_torque
         self._events = sorted(s["plant"]["events"], key=lambda e: e["t_s"])
         self._next_event = 0
@@ -277,9 +277,16 @@ class ControllerLoop:
                                    f"within {self._timeout_s:g} s; its state: {state}")
 
     # ------------------------------------------------------------------ the cycle
-    def after_feedback(self, t_bus: float, measured_period_s: float | None = None) -> None:
-        """The feedback of this cycle's SYNC is in: one step of the run."""
+    def after_feedback(self, t_bus: float, measured_period_s: float | None = None, skipped_cycles: int = 0) -> None:
+        """The feedback of this cycle's SYNC is in: one step of the run.
+
+        ``skipped_cycles``: deadlines the real-time scheduler skipped before this SYNC.  The
+        trajectory's clock follows the SYNC grid over them (the arm moved on), and the next
+        acceleration estimate is differenced over the whole gap with the adaptation frozen."""
         m = self.master
+        if skipped_cycles and self.k >= 0:
+            self.k = min(self.k + skipped_cycles, self.n_cycles - 1)
+            self.ctl.skip(skipped_cycles)
         if self.stop and self.phase not in (Phase.SHUTDOWN, Phase.DONE):
             self.fail("interrupted", f"{self.stop.reason} at cycle {self.result.cycles_done} of {self.n_cycles}")
             self.interrupt(self.stop.reason or "interrupted")
@@ -365,12 +372,13 @@ class ControllerLoop:
         else:
             sent = self._zeros
         true = self._true_parameters(t_s)
+        self._t.append(t_s)
         self._est.extend(out.estimates)
         self._err.extend(out.error)
         self._pos.extend(state.position)
         self._tau.extend(sent)
         self._true.extend(true)
-        self.result.cycles_done = k + 1
+        self.result.cycles_done += 1
         if self.trace is not None:
             self.trace.write(k, (t_s, *out.estimates, *out.error, *state.position, *sent, *true))
         if k % 500 == 0:
@@ -430,7 +438,7 @@ class ControllerLoop:
         def rows(a: array, width: int) -> np.ndarray:
             return np.frombuffer(a, dtype=float)[: k * width].reshape(k, width).copy()
 
-        r.t_s = np.arange(k) * self.period_s
+        r.t_s = np.frombuffer(self._t, dtype=float)[:k].copy()
         r.estimates, r.true_parameters = rows(self._est, p), rows(self._true, p)
         r.error_rad, r.position_rad, r.torque_Nm = rows(self._err, n), rows(self._pos, n), rows(self._tau, n)
         r.resets = self.ctl.resets

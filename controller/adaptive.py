@@ -208,6 +208,11 @@ class AdaptiveComputedTorque:
         self._accel = [a + k * ((v - pv) * inv_t - a) for a, v, pv in zip(self._accel, velocity, prev)]
         return self._accel
 
+    def skip(self, periods: int) -> None:
+        """Periods that passed without a cycle (a real-time loop skipped its deadlines): the
+        next velocity sample is differenced over them, and does not move the estimates."""
+        self._gap += periods
+
     def update(self, t_s: float, period_s: float, state: JointState, *, adapt: bool = True,
                fresh: bool = True) -> CycleOutput:
         """One control cycle at trajectory time ``t_s``.

@@ -383,5 +383,5 @@ def test_interrupt_at_a_random_moment_leaves_valid_outputs(trial: int, tmp_path:
         b = bytes.fromhex(data)
         assert int.from_bytes(b[2:4], "little", signed=True) == 0  # torque zero
         assert int.from_bytes(b[:2], "little") == ControlCommand.SHUTDOWN  # drive disabled
-    lines = (tmp_path / "bus.log").read_text().splitlines()
-    assert lines[-1].split()[2] == "000#0200"  # NMT stop, all nodes
+    sent = [line.split()[2] for line in (tmp_path / "bus.log").read_text().splitlines() if line.endswith(" T")]
+    assert sent[-1] == "000#0200"  # the controller's last word: NMT stop, all nodes
