@@ -153,7 +153,6 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
         return []
     names: Sequence[str] = result.setup.names
     n = result.error_rad.shape[1]
-    t = result.t_s
     sub = _subtitle(result)
     paths: list[Path] = []
 

@@ -31,11 +31,8 @@ from typing import Any
 
 import numpy as np
 
-#: Echo probe frames (measurement only, not part of the drive protocol): the controller sends
-#: ECHO_REQUEST_ID, `canarm sim` answers at once with ECHO_REPLY_ID and the same 8 data bytes.
-#: 0x7E0/0x7E1 lie in the range CiA 301 leaves unused (0x780–0x7FF, apart from LSS 0x7E4/0x7E5).
-ECHO_REQUEST_ID = 0x7E0
-ECHO_REPLY_ID = 0x7E1
+# Echo probe frames (measurement only, not part of the drive protocol), defined in protocol/.
+from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, encode_echo
 
 NS_PER_S = 1_000_000_000
 
@@ -181,8 +178,7 @@ class EchoFloor:
 def _echo_message(seq: int) -> Any:
     import can
 
-    return can.Message(arbitration_id=ECHO_REQUEST_ID, data=(seq & 0xFFFF_FFFF).to_bytes(4, "little") + bytes(4),
-                       is_extended_id=False)
+    return can.Message(arbitration_id=ECHO_REQUEST_ID, data=encode_echo(seq), is_extended_id=False)
 
 
 def echo_ping(bus: Any, timeout_s: float, *, stop: Callable[[], bool] = lambda: False) -> bool:
@@ -198,7 +194,7 @@ def echo_ping(bus: Any, timeout_s: float, *, stop: Callable[[], bool] = lambda: 
             if left <= 0:
                 break
             msg = bus.recv(left)
-            if msg is not None and msg.arbitration_id == ECHO_REPLY_ID and bytes(msg.data[:4]) == seq.to_bytes(4, "little"):
+            if msg is not None and msg.arbitration_id == ECHO_REPLY_ID and bytes(msg.data) == encode_echo(seq):
                 return True
     return False
 
@@ -216,7 +212,7 @@ def echo_probe(bus: Any, cycles: int, period_ns: int, spin_ns: int, wait_ns: int
     send = bus.send
     for i in range(cycles):
         t_sync = sched.wait()
-        key = (i & 0xFFFF_FFFF).to_bytes(4, "little")
+        key = encode_echo(i)
         send(_echo_message(i))
         limit = t_sync + wait_ns
         while True:
@@ -227,7 +223,7 @@ def echo_probe(bus: Any, cycles: int, period_ns: int, spin_ns: int, wait_ns: int
                     lost += 1
                     break
                 continue
-            if msg.arbitration_id == ECHO_REPLY_ID and bytes(msg.data[:4]) == key:
+            if msg.arbitration_id == ECHO_REPLY_ID and bytes(msg.data) == key:
                 rtt.append(clock() - t_sync)
                 break
         if i & 255 == 0:

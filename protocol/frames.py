@@ -70,6 +70,10 @@ __all__ = [
     "NMT_ALL_NODES",
     "MAX_COB_ID",
     "next_sync_counter",
+    "ECHO_REQUEST_ID",
+    "ECHO_REPLY_ID",
+    "encode_echo",
+    "echo_sequence",
     "cob_id",
     "classify",
     "lookup",
@@ -856,3 +860,25 @@ def encode(msg: Frame) -> tuple[int, bytes]:
     except KeyError:
         raise UnknownFrameError(f"not a protocol message: {type(msg).__name__}") from None
     return enc(msg)
+
+
+# --------------------------------------------------------------------------
+# Echo probe (not CANopen): the real-time report's raw round-trip floor
+# --------------------------------------------------------------------------
+
+#: ``canarm sim`` answers a frame on ECHO_REQUEST_ID at once on ECHO_REPLY_ID with the same
+#: data.  Both lie in the range CiA 301 leaves unused (0x780-0x7FF, apart from LSS 0x7E4/0x7E5).
+ECHO_REQUEST_ID: Final = 0x7E0
+ECHO_REPLY_ID: Final = 0x7E1
+
+
+def encode_echo(sequence: int) -> bytes:
+    """8 bytes: the sequence number (u32, little endian), then 4 zero bytes."""
+    return (sequence & 0xFFFF_FFFF).to_bytes(4, "little") + bytes(4)
+
+
+def echo_sequence(data: Buffer) -> int:
+    """The sequence number an echo request or reply carries."""
+    if len(data) != 8:
+        raise FrameLengthError(f"ECHO: expected 8 data bytes, got {len(data)}")
+    return int.from_bytes(bytes(data[:4]), "little")
