@@ -129,6 +129,7 @@ def _rt_options(args: argparse.Namespace, s: dict, progress: object) -> Realtime
         floor_cycles=args.floor_cycles,
         idle_timeout_s=getattr(args, "idle_timeout", 2.0),
         echo_wait_s=getattr(args, "echo_wait", 5.0),
+        ready_timeout_s=getattr(args, "ready_timeout", 20.0),
         progress=progress,  # type: ignore[arg-type]
         label=s["name"],
     )
@@ -339,6 +340,8 @@ def make_parser() -> argparse.ArgumentParser:
     _bus_args(p)
     _rt_args(p)
     p.add_argument("--sim-cpu", type=int, metavar="N", help="CPU for the drive simulator (default: the first)")
+    p.add_argument("--ready-timeout", type=float, default=20.0, metavar="S",
+                   help="seconds the drive process may take to start (default 20; a slow VM needs more)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("sim", help="run the simulated drives alone on a bus, for a controller in another process")

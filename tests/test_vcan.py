@@ -1,0 +1,320 @@
+"""The vcan tier: canarm over a real Linux SocketCAN interface (vcan0).
+
+These tests need a kernel with SocketCAN and an interface ``vcan0`` that is up.  The project's
+machines have no SocketCAN, so ``scripts/vcan-vm`` boots a small VM that has it, creates vcan0,
+captures all its traffic with ``candump -L`` (the capture's path is in ``CANARM_CANDUMP``) and
+runs this file there.  Anywhere else the tests are skipped with the reason; with
+``CANARM_VCAN_REQUIRED=1`` (set by scripts/vcan-vm) they fail instead, so a VM whose vcan0 is
+missing cannot pass by skipping.
+
+Timing inside the VM (software emulation) means nothing, so nothing here asserts a duration;
+every check is about function: frames arrive intact, the drives enable, the arm tracks, no
+frame is lost, and every frame on the wire decodes with the project DBC.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import can
+import pytest
+
+from protocol import frames
+from protocol.cia402 import PowerState, state_from_statusword
+
+ROOT = Path(__file__).resolve().parents[1]
+DBC = ROOT / "protocol" / "canarm.dbc"
+CHANNEL = "vcan0"
+NODES = (1, 2)  # the default scenario's bus.nodes
+
+# The HIL run: `canarm run tests/vm/vcan-hil.yaml --realtime --interface socketcan --channel vcan0
+# --duration 3`.  The scenario (read it for why) runs the arm at 20 Hz on a gentle task: under
+# the VM's software emulation Python is 25-100x slower than on the host, so the paper's 1 kHz
+# cannot be held there and the drives' SYNC watchdog rightly faults them.
+# CANARM_VCAN_HIL_SET (space-separated KEY=VALUE) adds --set overrides, for experiments.
+HIL_SCENARIO = ROOT / "tests" / "vm" / "vcan-hil.yaml"
+HIL_DURATION_S = 3.0
+# Tracking.  The bound is set against the same scenario and seed run in lockstep (no clock at
+# all) by this test: its RMS error over the last second is 3.2 mrad (e1) and 2.4 mrad (e2), its
+# worst 18 / 58 mrad in the first periods.  The real-time run adds the wall clock: the plant
+# integrates over the measured time between SYNCs, the VM's stalls make periods long or skip
+# them, and the trajectory starts one period after the brakes are released (on the host, over
+# the virtual bus, no cycle missed: 2.5 / 4.2 mrad RMS, worst 39 / 117 mrad; in the VM with a
+# quarter of the cycles missed, at 25 Hz: 5.6 / 17.8 mrad).  A loop that is broken is far
+# worse: with the feedback gains near zero (feedforward of the exact model alone) the RMS is
+# 139 / 23 mrad; without torque, or with a wrong sign or scale, the arm falls (radians).
+# Bounds: RMS over the last second below 2x lockstep + 7 mrad (13.4 / 11.7 mrad); the worst
+# error below 3x lockstep + 60 mrad (0.11 / 0.23 rad).
+HIL_RMS_FACTOR, HIL_RMS_MARGIN_RAD = 2.0, 7e-3
+HIL_MAX_FACTOR, HIL_MAX_MARGIN_RAD = 3.0, 60e-3
+
+
+def _load_decoder():
+    spec = importlib.util.spec_from_file_location("decode_capture", ROOT / "tests" / "vm" / "decode_capture.py")
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def vcan_problem(channel: str = CHANNEL) -> str | None:
+    """Why the vcan tier cannot run here, or None if it can."""
+    if not hasattr(socket, "AF_CAN"):
+        return "this Python has no socket.AF_CAN"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"this kernel has no SocketCAN (AF_CAN socket: {exc.strerror}); run scripts/vcan-vm"
+    try:
+        s.bind((channel,))
+    except OSError as exc:
+        return f"no CAN interface {channel} ({exc.strerror}); run scripts/vcan-vm"
+    finally:
+        s.close()
+    try:
+        flags = int(Path(f"/sys/class/net/{channel}/flags").read_text(), 16)
+    except (OSError, ValueError):
+        flags = 1
+    if not flags & 0x1:  # IFF_UP
+        return f"{channel} is down (ip link set up {channel})"
+    try:
+        with can.Bus(interface="socketcan", channel=channel):
+            pass
+    except (can.CanError, OSError) as exc:
+        return f"python-can cannot open a socketcan bus on {channel}: {exc}"
+    return None
+
+
+@pytest.fixture(scope="module")
+def vcan0() -> str:
+    problem = vcan_problem()
+    if problem is not None:
+        if os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+            pytest.fail(f"CANARM_VCAN_REQUIRED=1 but {problem}", pytrace=False)
+        pytest.skip(problem)
+    return CHANNEL
+
+
+# --------------------------------------------------------------------------------------------
+# (a) python-can's socketcan interface on vcan0
+# --------------------------------------------------------------------------------------------
+
+
+def _recv_exactly(bus: can.BusABC, timeout_s: float = 10.0) -> can.Message:
+    msg = bus.recv(timeout=timeout_s)
+    assert msg is not None, f"no frame within {timeout_s} s"
+    return msg
+
+
+def test_socketcan_two_buses_exchange_frames(vcan0: str) -> None:
+    """Two python-can socketcan buses on vcan0: protocol frames go both ways intact.
+
+    The frames are heartbeats of the project's protocol, so the tier's capture of vcan0 holds
+    nothing the DBC does not know."""
+    sent = [frames.Heartbeat(node=1, state=frames.NmtState.PRE_OPERATIONAL),
+            frames.Heartbeat(node=2, state=frames.NmtState.OPERATIONAL)]
+    with can.Bus(interface="socketcan", channel=vcan0) as a, can.Bus(interface="socketcan", channel=vcan0) as b:
+        for tx, rx, msg in ((a, b, sent[0]), (b, a, sent[1])):
+            cob, data = frames.encode(msg)
+            tx.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            got = _recv_exactly(rx)
+            assert (got.arbitration_id, bytes(got.data), got.is_extended_id, got.is_error_frame) == (cob, data, False, False)
+            assert got.channel == vcan0
+            assert frames.decode(got.arbitration_id, got.data) == msg
+            # the sender does not get its own frame back (receive_own_messages is off)
+            assert tx.recv(timeout=0.2) is None
+
+
+# --------------------------------------------------------------------------------------------
+# (b) the two-process HIL over socketcan: canarm run --realtime
+# --------------------------------------------------------------------------------------------
+
+_LINE = re.compile(r"^\((?P<ts>\d+\.\d+)\) (?P<iface>\S+) (?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#(?P<data>[0-9A-Fa-f]*)")
+
+
+def _capture_path() -> Path | None:
+    p = os.environ.get("CANARM_CANDUMP")
+    return Path(p) if p else None
+
+
+def _wait_quiet(path: Path, quiet_s: float = 1.0, limit_s: float = 30.0) -> None:
+    """Wait until candump has written everything: the file stops growing for quiet_s."""
+    end = time.monotonic() + limit_s
+    size, since = -1, time.monotonic()
+    while time.monotonic() < end:
+        now = path.stat().st_size
+        if now != size:
+            size, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.1)
+
+
+def _frames_between(path: Path, t0: float, t1: float) -> list[str]:
+    """The capture's lines with a timestamp in [t0, t1] (the guest's wall clock, which is
+    candump's -L timestamp)."""
+    out = []
+    for line in path.read_text().splitlines():
+        m = _LINE.match(line)
+        if m is None:
+            out.append(line)  # not a frame line: kept, so the decode check reports it
+        elif t0 <= float(m["ts"]) <= t1:
+            out.append(line)
+    return out
+
+
+@pytest.fixture
+def hil_out(tmp_path: Path) -> Path:
+    """The run's output directory: in the VM's shared output directory when there is one, so
+    it survives the VM for a look after a failure."""
+    base = os.environ.get("CANARM_VCAN_ARTIFACTS")
+    out = Path(base) / "hil-run" if base else tmp_path / "hil-run"
+    if out.exists():
+        for f in out.iterdir():
+            if f.is_file():
+                f.unlink()
+    return out
+
+
+def _frame(line: str) -> tuple[float, int, bytes]:
+    m = _LINE.match(line)
+    assert m is not None, f"not a candump -L frame line: {line!r}"
+    return float(m["ts"]), int(m["id"], 16), bytes.fromhex(m["data"])
+
+
+def _power_states(lines: list[str]) -> dict[int, list[tuple[float, PowerState]]]:
+    """Per node, the power states its TPDO2 statuswords report, in order, with the time."""
+    states: dict[int, list[tuple[float, PowerState]]] = {n: [] for n in NODES}
+    for line in lines:
+        ts, cob, data = _frame(line)
+        if 0x281 <= cob <= 0x2FF and frames.classify(cob)[0] is frames.Function.TPDO2:
+            t = frames.decode_tpdo2(cob - 0x280, data)
+            states.setdefault(t.node, []).append((ts, state_from_statusword(t.statusword)))
+    return states
+
+
+def _changes(seq: list[PowerState]) -> list[PowerState]:
+    return [x for i, x in enumerate(seq) if i == 0 or seq[i - 1] is not x]
+
+
+def _lockstep_reference(settings: list[str], out: Path) -> dict:
+    """The same scenario and seed in lockstep (no wall clock): the tracking reference."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "canarm.cli", "run", str(HIL_SCENARIO), "--duration", f"{HIL_DURATION_S:g}", "--out", str(out),
+         "--quiet", "--no-plots", *[a for kv in settings for a in ("--set", kv)]],
+        check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"lockstep reference exited {proc.returncode}: {proc.stderr[-2000:]}"
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "completed"
+    return report
+
+
+def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> None:
+    """canarm run --realtime over vcan0: the controller here, the drives in a child process
+    (canarm sim), every frame through the kernel's SocketCAN; candump sees the wire."""
+    capture = _capture_path()
+    if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+        pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
+    settings = os.environ.get("CANARM_VCAN_HIL_SET", "").split()
+    # a longer wait for the drive process to start: it needs 30-60 s under emulation
+    cmd = [sys.executable, "-m", "canarm.cli", "run", str(HIL_SCENARIO), "--realtime",
+           "--ready-timeout", os.environ.get("CANARM_READY_TIMEOUT_S", "300"),
+           "--interface", "socketcan", "--channel", vcan0,
+           "--duration", f"{HIL_DURATION_S:g}", "--out", str(hil_out), "--quiet", "--no-plots"]
+    for kv in settings:
+        cmd += ["--set", kv]
+    t0 = time.time()
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    if hil_out.is_dir():
+        (hil_out / "stdout.txt").write_text(proc.stdout)
+        (hil_out / "stderr.txt").write_text(proc.stderr)
+    assert proc.returncode == 0, (
+        f"{' '.join(cmd)} exited {proc.returncode}\n--- stdout\n{proc.stdout[-3000:]}\n--- stderr\n{proc.stderr[-3000:]}")
+    print(proc.stdout)  # the run's summary, shown with -s or on failure
+
+    report = json.loads((hil_out / "report.json").read_text())
+    assert report["status"] == "completed", (report["status"], report.get("error"))
+    assert report["timing"]["mode"] == "realtime"
+    assert report["bus"]["lost_frames"] == 0, report["bus"]
+    assert report["drives"]["nodes"] == list(NODES)
+
+    # tracking, against the lockstep reference of the same scenario (see HIL_RMS_FACTOR)
+    ref = _lockstep_reference(settings, hil_out.parent / "hil-lockstep")
+    tr, rtr = report["tracking"], ref["tracking"]
+    assert tr["tail_s"] == rtr["tail_s"] == 1
+    rms, worst = tr["rms_error_rad"], tr["max_abs_error_rad"]
+    assert len(rms) == len(NODES) and all(math.isfinite(x) for x in rms + worst), tr
+    for j in range(len(NODES)):
+        rms_bound = HIL_RMS_FACTOR * rtr["rms_error_rad"][j] + HIL_RMS_MARGIN_RAD
+        max_bound = HIL_MAX_FACTOR * rtr["max_abs_error_rad"][j] + HIL_MAX_MARGIN_RAD
+        assert rms[j] < rms_bound, f"e{j + 1}: RMS over the last 1 s {rms[j]:.5f} rad, bound {rms_bound:.5f} (lockstep {rtr['rms_error_rad'][j]:.5f})"
+        assert worst[j] < max_bound, f"e{j + 1}: max |error| {worst[j]:.5f} rad, bound {max_bound:.5f} (lockstep {rtr['max_abs_error_rad'][j]:.5f})"
+
+    # the controller's own log of the frames (bus.log) decodes completely with the DBC
+    decoder = _load_decoder()
+    log = [line for line in (hil_out / "bus.log").read_text().splitlines() if line.strip()]
+    log_decoded = decoder.decode(log, DBC)
+    bad = [line for line, name in log_decoded if name is None]
+    assert log and not bad, f"{len(bad)} of {len(log)} bus.log lines do not decode, e.g. {bad[:3]}"
+    log_names = Counter(name for _, name in log_decoded)
+
+    # the drives went through the CiA 402 enable sequence to Operation enabled (bus.log's TPDO2)
+    for n, seq in _power_states(log).items():
+        order = _changes([st for _, st in seq])
+        assert PowerState.FAULT not in order, f"node {n}: {order}"
+        enable = [PowerState.READY_TO_SWITCH_ON, PowerState.SWITCHED_ON, PowerState.OPERATION_ENABLED]
+        it = iter(order)
+        assert all(st in it for st in enable), f"node {n} did not enable in order: {[s.value for s in order]}"
+        enabled = [ts for ts, st in seq if st is PowerState.OPERATION_ENABLED]
+        # held Operation enabled over the run (TPDO2 comes every 20th SYNC): bus.log's
+        # timestamps are the controller's clock, and only their differences are used
+        assert enabled[-1] - enabled[0] >= 0.8 * HIL_DURATION_S, f"node {n}: enabled {enabled[0]} .. {enabled[-1]}"
+
+    # the wire, as candump saw it (independent of canarm's own accounting)
+    if capture is None:
+        pytest.skip("CANARM_CANDUMP is not set (scripts/vcan-vm sets it): the wire capture was not checked")
+    _wait_quiet(capture)
+    lines = _frames_between(capture, t0, time.time())
+    assert lines, f"candump captured no frame of the run in {capture} after {t0}"
+    # the floor probe's echo frames are a measurement, not the protocol, and not in the DBC
+    echo_ids = decoder.echo_ids()
+    assert echo_ids, "no echo probe ids found in protocol.frames"
+    proto = [line for line in lines if not (_LINE.match(line) and int(_LINE.match(line)["id"], 16) in echo_ids)]
+    decoded = decoder.decode(proto, DBC)
+    bad = [line for line, name in decoded if name is None]
+    assert not bad, f"{len(bad)} of {len(proto)} captured frames do not decode with {DBC.name}, e.g. {bad[:3]}"
+    names = Counter(name for _, name in decoded)
+    # candump saw exactly the frames the controller logged, kind by kind (bus.log covers the
+    # run; the drives' heartbeats started before it, while the controller measured its floors)
+    beats = {k for k in names | log_names if k.startswith("HEARTBEAT")}
+    assert {k: v for k, v in names.items() if k not in beats} == {k: v for k, v in log_names.items() if k not in beats}, (
+        f"capture {dict(names)} != bus.log {dict(log_names)}")
+    assert all(names[k] >= log_names[k] > 0 for k in beats), (dict(names), dict(log_names))
+
+    # one TPDO1 per drive for every SYNC while the drives are NMT operational (between the
+    # controller's NMT start and stop; a SYNC right before the stop may go unanswered)
+    nmt = [(i, frames.decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
+    starts = [i for i, m in nmt if m.command is frames.NmtCommand.START]
+    stops = [i for i, m in nmt if m.command is frames.NmtCommand.STOP]
+    assert starts and stops and starts[0] < stops[-1], f"NMT frames: {nmt}"
+    span = Counter(name for _, name in decoded[starts[0]:stops[-1] + 1])
+    syncs = span["SYNC"]
+    assert syncs > 0
+    for n in NODES:
+        tpdo1 = span[f"TPDO1_node{n}"]
+        assert syncs - 1 <= tpdo1 <= syncs, f"node {n}: {tpdo1} TPDO1 for {syncs} SYNC while operational ({dict(span)})"
+        assert span[f"RPDO1_node{n}"] > 0, dict(span)
+
+    # and on the wire, too, the drives were in Operation enabled
+    for n, seq in _power_states(proto).items():
+        assert PowerState.OPERATION_ENABLED in [st for _, st in seq], f"node {n}: {[st.value for _, st in seq][:10]}"
