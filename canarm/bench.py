@@ -28,6 +28,8 @@ from typing import Any
 
 import can
 
+from protocol.message import Frame
+
 from . import scenario as scn
 from .lockstep import run_lockstep
 from .setup import build
@@ -52,10 +54,11 @@ def python_can_floor(cycles: int, tpdo2_every: int) -> float:
     a = can.Bus(interface="virtual", channel="canarm-bench-floor", preserve_timestamps=True)
     b = can.Bus(interface="virtual", channel="canarm-bench-floor", preserve_timestamps=True)
     try:
-        sync = can.Message(arbitration_id=0x080, data=b"\x01", is_extended_id=False)
-        rpdo = [can.Message(arbitration_id=0x200 + n, data=bytes(4), is_extended_id=False) for n in (1, 2)]
-        tpdo1 = [can.Message(arbitration_id=0x180 + n, data=bytes(8), is_extended_id=False) for n in (1, 2)]
-        tpdo2 = [can.Message(arbitration_id=0x280 + n, data=bytes(7), is_extended_id=False) for n in (1, 2)]
+        # the frames canarm sends (protocol.message.Frame), reused: python-can's cost alone
+        sync = Frame.standard(0x080, b"\x01", 0.0)
+        rpdo = [Frame.standard(0x200 + n, bytes(4), 0.0) for n in (1, 2)]
+        tpdo1 = [Frame.standard(0x180 + n, bytes(8), 0.0) for n in (1, 2)]
+        tpdo2 = [Frame.standard(0x280 + n, bytes(7), 0.0) for n in (1, 2)]
         t0 = time.perf_counter()
         for c in range(cycles):
             a.send(sync)

@@ -54,18 +54,18 @@ def run_lockstep(
     period = setup.period_s
     # A private virtual channel per run, so that runs in one process never hear each other.
     virtual_channel = f"canarm-lockstep-{next(_channel_ids)}"
+    sim = setup.simulator()  # before any bus exists: nothing to leak if the scenario is refused here
     ctrl_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
     sim_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
     clock = _Clock()
     injected: list[dict] = []
     injectors = []
-    if s["faults"]:
-        ctrl_bus = FaultInjector(ctrl_bus, s["faults"], "controller", s["seed"], clock, injected)
-        sim_bus = FaultInjector(sim_bus, s["faults"], "drive", s["seed"], clock, injected)
-        injectors = [ctrl_bus, sim_bus]
-    sim = setup.simulator()
-    node = SimBusNode(sim_bus, sim, channel_name)
     try:
+        if s["faults"]:
+            ctrl_bus = FaultInjector(ctrl_bus, s["faults"], "controller", s["seed"], clock, injected)
+            sim_bus = FaultInjector(sim_bus, s["faults"], "drive", s["seed"], clock, injected)
+            injectors = [ctrl_bus, sim_bus]
+        node = SimBusNode(sim_bus, sim, channel_name)
         loop = ControllerLoop(setup, ctrl_bus, out_dir, adaptive=adaptive, channel_name=channel_name,
                               progress=progress, label=label, stop=stop)
     except BaseException:

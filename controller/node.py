@@ -20,6 +20,7 @@ from protocol import frames as pf
 from protocol.cia402 import ControlCommand, PowerState, state_from_statusword
 from protocol.errors import ProtocolError
 from protocol.frames import VELOCITY_UNIT_RADPS, Function
+from protocol.message import Frame
 from protocol.scaling import DriveScaling
 
 from .adaptive import JointState
@@ -78,8 +79,7 @@ class CanMaster:
 
     # ------------------------------------------------------------------ sending
     def _send(self, kind: str, arbitration_id: int, data: bytes, timestamp: float) -> None:
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False, timestamp=timestamp, is_rx=False,
-                          channel=self.channel_name)
+        msg = Frame.standard(arbitration_id, data, timestamp, self.channel_name)
         self.bus.send(msg)
         self.tx[kind, len(data)] += 1
         if self.listener is not None:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import can
 
+from protocol.message import Frame
+
 from .drive import DriveSimulator
 
 
@@ -19,8 +21,7 @@ class SimBusNode:
         sim.send = self._send
 
     def _send(self, arbitration_id: int, data: bytes, timestamp: float) -> None:
-        self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                                  timestamp=timestamp, channel=self.channel_name))
+        self.bus.send(Frame.standard(arbitration_id, data, timestamp, self.channel_name))
         self.tx += 1
 
     def poll(self, timeout_s: float = 0.0) -> int:

@@ -81,21 +81,51 @@ class ArmPlant:
         # timestamps is 0.0010000000000000009) stays one substep
         n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n
-        q, qd = self.position, self.velocity
-        half = 0.5 * h
-        sixth = h / 6.0
-        for _ in range(n):
-            a1 = acc(q, qd, tau)
-            q2 = [x + half * v for x, v in zip(q, qd)]
-            v2 = [v + half * a for v, a in zip(qd, a1)]
-            a2 = acc(q2, v2, tau)
-            q3 = [x + half * v for x, v in zip(q, v2)]
-            v3 = [v + half * a for v, a in zip(qd, a2)]
-            a3 = acc(q3, v3, tau)
-            q4 = [x + h * v for x, v in zip(q, v3)]
-            v4 = [v + h * a for v, a in zip(qd, a3)]
-            a4 = acc(q4, v4, tau)
-            q = [x + sixth * (k1 + 2.0 * (k2 + k3) + k4) for x, k1, k2, k3, k4 in zip(q, qd, v2, v3, v4)]
-            qd = [v + sixth * (k1 + 2.0 * (k2 + k3) + k4) for v, k1, k2, k3, k4 in zip(qd, a1, a2, a3, a4)]
-        self.position, self.velocity = q, qd
+        rk4 = _rk4_two_joints if len(self.position) == 2 else _rk4
+        self.position, self.velocity = rk4(acc, self.position, self.velocity, tau, n, h)
         self.t_s += dt_s
+
+
+def _rk4(acc: Callable[..., Sequence[float]], q: Sequence[float], qd: Sequence[float],
+         tau: Sequence[float], n: int, h: float) -> tuple[list[float], list[float]]:
+    """n classical RK4 steps of length h of qdd = acc(q, qd, tau), any number of joints."""
+    half = 0.5 * h
+    sixth = h / 6.0
+    for _ in range(n):
+        a1 = acc(q, qd, tau)
+        q2 = [x + half * v for x, v in zip(q, qd)]
+        v2 = [v + half * a for v, a in zip(qd, a1)]
+        a2 = acc(q2, v2, tau)
+        q3 = [x + half * v for x, v in zip(q, v2)]
+        v3 = [v + half * a for v, a in zip(qd, a2)]
+        a3 = acc(q3, v3, tau)
+        q4 = [x + h * v for x, v in zip(q, v3)]
+        v4 = [v + h * a for v, a in zip(qd, a3)]
+        a4 = acc(q4, v4, tau)
+        q = [x + sixth * (k1 + 2.0 * (k2 + k3) + k4) for x, k1, k2, k3, k4 in zip(q, qd, v2, v3, v4)]
+        qd = [v + sixth * (k1 + 2.0 * (k2 + k3) + k4) for v, k1, k2, k3, k4 in zip(qd, a1, a2, a3, a4)]
+    return list(q), list(qd)
+
+
+
+def _rk4_two_joints(acc: Callable[..., Sequence[float]], q: Sequence[float], qd: Sequence[float],
+                    tau: Sequence[float], n: int, h: float) -> tuple[list[float], list[float]]:
+    """`_rk4` written out for two joints: the same stages on scalars, because building a
+    dozen two-element lists per step costs more than the arithmetic itself."""
+    x1, x2 = q
+    v1, v2 = qd
+    half = 0.5 * h
+    sixth = h / 6.0
+    for _ in range(n):
+        a1, b1 = acc((x1, x2), (v1, v2), tau)
+        p1, p2, u1, u2 = x1 + half * v1, x2 + half * v2, v1 + half * a1, v2 + half * b1
+        a2, b2 = acc((p1, p2), (u1, u2), tau)
+        r1, r2, w1, w2 = x1 + half * u1, x2 + half * u2, v1 + half * a2, v2 + half * b2
+        a3, b3 = acc((r1, r2), (w1, w2), tau)
+        s1, s2, z1, z2 = x1 + h * w1, x2 + h * w2, v1 + h * a3, v2 + h * b3
+        a4, b4 = acc((s1, s2), (z1, z2), tau)
+        x1 += sixth * (v1 + 2.0 * (u1 + w1) + z1)
+        x2 += sixth * (v2 + 2.0 * (u2 + w2) + z2)
+        v1 += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+        v2 += sixth * (b1 + 2.0 * (b2 + b3) + b4)
+    return [x1, x2], [v1, v2]

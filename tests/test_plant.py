@@ -262,3 +262,14 @@ def test_a_scenario_accepted_smoothing_does_not_chatter():
         plant.step((0.25 * PAPER[2], 0.25 * PAPER[4]), 1e-3)
         v.append(plant.velocity[0])
     assert np.count_nonzero(np.diff(np.sign(v[50:]))) == 0
+
+
+def test_the_two_joint_rk4_is_the_general_rk4_written_out():
+    """The unrolled two-joint integrator and the n-joint one take the same steps."""
+    from firmware_sim.plant import _rk4, _rk4_two_joints
+
+    plant = ArmPlant(TwoLinkArm(), list(PAPER), [0.3, -0.7], [1.1, -0.4], 5e-3, 1e-3)
+    for tau in ([10.0, -3.0], [0.0, 0.0], [-250.0, 120.0]):
+        a = _rk4(plant.acceleration, plant.position, plant.velocity, tau, 3, 4e-4)
+        b = _rk4_two_joints(plant.acceleration, plant.position, plant.velocity, tau, 3, 4e-4)
+        assert np.allclose(a, b, rtol=1e-13, atol=1e-15)
