@@ -371,6 +371,10 @@ def make_parser() -> argparse.ArgumentParser:
     _rt_args(p)
     p.set_defaults(func=cmd_control, compare_baseline=False)
 
+    from .sweep import add_parser as add_sweep_parser
+
+    add_sweep_parser(sub)
+
     p = sub.add_parser("validate", help="check a scenario (and --set overrides) without running it")
     _scenario_args(p)
     p.set_defaults(func=cmd_validate)
