@@ -371,7 +371,7 @@ class ControllerLoop:
             self._last_torque = sent
         else:
             sent = self._zeros
-        true = self._true_parameters(t_s)
+        true = self._true_parameters(t_s) if self._next_event < len(self._events) else self._true_now
         self._t.append(t_s)
         self._est.extend(out.estimates)
         self._err.extend(out.error)

@@ -201,6 +201,7 @@ class DriveSimulator:
         self._noise = [0.0] * len(self.drives)
         self._by_rpdo = {pf.cob_id(Function.RPDO1, d.node): d for d in self.drives}
         self._by_node = {d.node: d for d in self.drives}
+        self._has_limits = config.max_velocity_radps is not None or any(x is not None for x in config.position_limits_rad)
         self._tpdo1_ids = [pf.cob_id(Function.TPDO1, d.node) for d in self.drives]
         self._tpdo2_ids = [pf.cob_id(Function.TPDO2, d.node) for d in self.drives]
 
@@ -353,7 +354,8 @@ class DriveSimulator:
             if d.nmt is NmtState.OPERATIONAL:
                 d.latch(elapsed_s)
         self._next_noise()
-        self._check_limits(timestamp)
+        if self._has_limits:
+            self._check_limits(timestamp)
         self._transmit(timestamp)
 
     def _check_limits(self, t_s: float) -> None:
