@@ -143,8 +143,6 @@ def _realtime_checks(s: dict) -> None:
 
     b = s["bus"]
     check_interface(b["interface"], b["channel"])
-    if s.get("faults"):
-        raise UsageError("faults: fault injection runs in lockstep only; remove the faults for --realtime")
     load = load_for_cycle(len(b["nodes"]), s["timing"]["rate_hz"], b["tpdo2_every"], b["bitrate"])
     if load > 100.0:  # the scenario's own check refuses this too; kept here for mappings built in code
         raise UsageError(f"timing.rate_hz: {s['timing']['rate_hz']:g} Hz needs {load:.1f} % of a {b['bitrate']:g} bit/s bus")

@@ -211,8 +211,8 @@ class FaultInjector(can.BusABC):
         return self.bus.recv(timeout), True
 
     def shutdown(self) -> None:
+        """The wrapper only: the wrapped bus belongs to whoever opened it."""
         super().shutdown()
-        self.bus.shutdown()
 
 
 def _with_data(msg: can.Message, data: bytes) -> can.Message:

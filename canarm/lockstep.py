@@ -55,8 +55,8 @@ def run_lockstep(
     # A private virtual channel per run, so that runs in one process never hear each other.
     virtual_channel = f"canarm-lockstep-{next(_channel_ids)}"
     sim = setup.simulator()  # before any bus exists: nothing to leak if the scenario is refused here
-    ctrl_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
-    sim_bus: can.BusABC = can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True)
+    raw_buses = [can.Bus(interface="virtual", channel=virtual_channel, preserve_timestamps=True) for _ in range(2)]
+    ctrl_bus, sim_bus = raw_buses
     clock = _Clock()
     injected: list[dict] = []
     injectors = []
@@ -69,8 +69,8 @@ def run_lockstep(
         loop = ControllerLoop(setup, ctrl_bus, out_dir, adaptive=adaptive, channel_name=channel_name,
                               progress=progress, label=label, stop=stop)
     except BaseException:
-        ctrl_bus.shutdown()
-        sim_bus.shutdown()
+        for b in [*injectors, *raw_buses]:
+            b.shutdown()
         raise
     master = loop.master
 
@@ -104,8 +104,8 @@ def run_lockstep(
     finally:
         sim.stop(clock.now)
         result = loop.close()
-        ctrl_bus.shutdown()
-        sim_bus.shutdown()
+        for b in [*injectors, *raw_buses]:
+            b.shutdown()
     result.rx_errors["drives"] = sim.rx_errors
     result.drive_states = [st.value for st in sim.states]
     result.plant_events = sim.applied_events

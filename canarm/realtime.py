@@ -275,6 +275,15 @@ def run_sim(
     s = setup.scenario
     nodes = list(s["bus"]["nodes"])
     sim = setup.simulator()
+    # Fault injection on the frames the drives send; its clock, like the controller's, is
+    # bus time: seconds since the first SYNC (0 until then).
+    first_sync: list[int] = []
+    injected: list[dict] = []
+    if s["faults"]:
+        from .faults import FaultInjector
+
+        bus = FaultInjector(bus, s["faults"], "drive", s["seed"],
+                            lambda: (time.monotonic_ns() - first_sync[0]) / 1e9 if first_sync else 0.0, injected)
     node = SimBusNode(bus, sim, channel_name)
     kinds = _kind_table(nodes)
     tx: Counter = Counter()
@@ -335,6 +344,8 @@ def run_sim(
                     if cid == sync_id:
                         elapsed = (t - last_sync) / 1e9 if last_sync is not None else None
                         last_sync = t
+                        if not first_sync:
+                            first_sync.append(t)
                         sync_ns.append(t)
                         try:
                             counters.append(pf.decode_sync(msg.data).counter)
@@ -362,11 +373,14 @@ def run_sim(
             for d in sim.drives:
                 d.active_torque_raw = 0
                 d.active_torque_Nm = 0.0
-        out = _sim_report(setup, sim, sync_ns, counters, period_ns, tx, rx, echoes, error_frames,
+        out = _sim_report(setup, sim, sync_ns, counters, period_ns, tx, injected,
+                          (first_sync[0] - t0) / 1e9 if first_sync else None, rx, echoes, error_frames,
                           status="failed" if error else "stopped", reason=error or reason,
                           settings=settings or [], interface=interface, channel=channel,
                           wall_s=(mono() - t0) / 1e9, node_tx=node.tx, t0_ns=t0)
         sim.send = base_send
+        if s["faults"]:
+            bus.shutdown()  # the fault injector only: the caller closes the bus it opened
         if json_path is not None:
             _write_json(json_path, out)
         if progress is not None:
@@ -378,6 +392,7 @@ def run_sim(
 
 
 def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, period_ns: int, tx: Counter,
+                injected_events: list[dict], first_sync_s: float | None,
                 rx: Counter, echoes: int, error_frames: int, *, status: str, reason: str,
                 settings: list[dict[str, Any]], interface: str, channel: str, wall_s: float, node_tx: int,
                 t0_ns: int) -> dict[str, Any]:
@@ -415,7 +430,8 @@ def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, peri
         "drive_states": [st.value for st in sim.states],
         "torque_at_stop_Nm": [float(getattr(dr, "active_torque_Nm", 0.0)) for dr in drives],
         "plant_events": list(getattr(sim, "applied_events", [])),
-        "events": list(getattr(sim, "events", [])),
+        "events": list(getattr(sim, "events", [])) + [
+            {**e, "t_s": e["t_s"] + (first_sync_s or 0.0)} for e in injected_events],
         "realtime_settings": settings,
         "wall_s": wall_s,
         # The drive's clock (event times, t_s) is CLOCK_MONOTONIC since this instant.
@@ -661,6 +677,7 @@ def run_control(
     loop = ControllerLoop(setup, bus, out_dir, adaptive=adaptive, channel_name=channel_name, progress=progress,
                           label=opts.label)
     rec = ControlRecords()
+    injected: list[dict] = []
     horizon = max(2, int(round(0.05 / setup.period_s)))  # 50 ms of cycles
     matcher = FeedbackMatcher(n, horizon, rec.sync_ns, rec.sync_epoch)
     run = ControlRun(loop.result, rec, matcher, period_ns, spin, wait)
@@ -675,13 +692,24 @@ def run_control(
             _floors(run, bus, floor_cycles, opts, stop)
         if not stop():
             _drain(bus)
-            _hil(run, loop, bus, stop, check_peer, nodes)
+            hil_bus = bus
+            if s["faults"]:  # the controller's frames through the fault injector, on bus time
+                from .faults import FaultInjector
+
+                hil_bus = loop.master.bus = FaultInjector(
+                    bus, s["faults"], "controller", s["seed"],
+                    lambda: (time.monotonic_ns() - run.t0_ns) / 1e9 if run.t0_ns else 0.0, injected)
+            try:
+                _hil(run, loop, hil_bus, stop, check_peer, nodes)
+            finally:
+                if hil_bus is not bus:
+                    hil_bus.shutdown()
         elif run.interrupted is None:
             run.interrupted = stop_reason(stop)
             loop.fail("interrupted", f"interrupted ({run.interrupted}) before the control loop started")
     finally:
         rts.restore()
-        run.events = list(getattr(loop, "events", []))
+        run.events = list(getattr(loop, "events", [])) + injected
         loop.close()
         for (kind, _dlc), cnt in loop.master.tx.items():
             run.ctrl_tx[kind] += cnt

@@ -345,3 +345,20 @@ def test_bus_options_merge_into_the_scenario() -> None:
     assert s["bus"]["interface"] == "udp_multicast" and s["bus"]["channel"] == GROUP
     assert s["bus"]["bitrate"] == 800000
     assert s["bus"]["options"] == {"port": 43114, "hop_limit": 1}
+
+
+def test_fault_injection_in_real_time(tmp_path: Path) -> None:
+    """The same `faults:` as in lockstep, on wall-clock bus time: dropped TPDO1 (drive side)
+    and RPDO1 (controller side) are injected, counted, and answered by the controller."""
+    out = tmp_path / "rt-faults"
+    faults = ("faults=[{kind: drop, frames: [TPDO1], nodes: [1], t_start_s: 0.3, count: 2}, "
+              "{kind: drop, frames: [RPDO1], nodes: [2], t_start_s: 0.3, count: 2}]")
+    rc = main(["run", "--realtime", "--duration", "1.0", "--out", str(out), "--floor-cycles", "0", "--quiet",
+               "--no-plots", *TOLERANT, "--set", faults])
+    r = json.loads((out / "report.json").read_text())
+    assert rc == 0 and r["status"] == "completed", r["error"]
+    drops = [e for e in r["events"] if e["source"] == "injector" and e["kind"] == "drop"]
+    assert sorted(e["detail"][:5] for e in drops) == ["RPDO1", "RPDO1", "TPDO1", "TPDO1"]
+    assert all(e["t_s"] >= 0.3 - 0.05 for e in drops)
+    assert any(e["kind"] == "feedback_missing" and e["node"] == 1 for e in r["events"])
+    assert r["bus"]["lost_frames"] >= 4
