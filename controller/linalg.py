@@ -23,6 +23,9 @@ def matvec(a: Sequence[Sequence[float]], x: Sequence[float]) -> Vector:
 
 def mat_t_vec(a: Sequence[Sequence[float]], y: Sequence[float]) -> Vector:
     """``a.T @ y`` without forming the transpose."""
+    if len(a) == 2:  # two joints: one pass over the columns, no per-column sum()
+        y0, y1 = y
+        return [u * y0 + v * y1 for u, v in zip(a[0], a[1])]
     return [sum(map(mul, col, y)) for col in zip(*a)]
 
 

@@ -101,7 +101,8 @@ class CanMaster:
 
     def write(self, torques_Nm: Sequence[float], controlwords: Sequence[int], timestamp: float) -> list[int]:
         """One RPDO1 per joint; returns the raw per-mille torques actually sent."""
-        raws = [self.clamp_torque(t) for t in torques_Nm]
+        clamp = self.clamp_torque
+        raws = [clamp(t) for t in torques_Nm]
         for cid, node, cw, raw in zip(self._rpdo1_ids, self.nodes, controlwords, raws):
             self._send("RPDO1", cid, pf.encode_rpdo1(pf.Rpdo1(node, cw, raw)), timestamp)
         self.last_controlwords = list(controlwords)
