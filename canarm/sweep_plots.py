@@ -24,14 +24,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
+from .plots import _figure, _save
 from .sweep import Study, canonical, parse_cell
 
-DPI = 110
 UNITS = {"m": "kg", "k": "N·m", "v": "N·m·s/rad"}
 
 
@@ -84,19 +83,6 @@ def _unit(name: str) -> str:
 
 def _slug(key: str) -> str:
     return key.replace(".", "_")
-
-
-def _figure(w: float, h: float, **margins: float) -> Figure:
-    fig = Figure(figsize=(w, h), dpi=DPI)
-    FigureCanvasAgg(fig)
-    fig.subplots_adjust(**margins)
-    return fig
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
-    fig.clear()
-    return path
 
 
 def _plain_log_labels(ax: Any, which: str = "y") -> None:
