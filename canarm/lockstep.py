@@ -74,14 +74,28 @@ def run_lockstep(
         raise
     master = loop.master
 
+    # Without fault injection every frame one side sends is in the other side's queue at once,
+    # so each side reads exactly what the other sent since its last read: no empty read ends
+    # a poll.  With faults (drops, duplicates, delays) each side drains its queue instead.
+    exact = not injectors
+    read_by_sim = read_by_master = 0
+
     def cycle() -> None:
+        nonlocal read_by_sim, read_by_master
         t = clock.now = loop.c * period
         for inj in injectors:
             inj.pump(t)
         loop.sync(t)
-        node.poll()
-        sim.tick(t)
-        master.poll()
+        if exact:
+            node.poll(count=master.sent - read_by_sim)
+            read_by_sim = master.sent
+            sim.tick(t)
+            master.poll(count=node.tx - read_by_master)
+            read_by_master = node.tx
+        else:
+            node.poll()
+            sim.tick(t)
+            master.poll()
         loop.after_feedback(t)
 
     try:

@@ -67,6 +67,7 @@ class CanMaster:
         self.booted = [False] * n
         self.emcy: list[tuple[float, int, pf.Emcy]] = []  # (receipt time, joint, frame), unread
         self.error_frames = 0
+        self.sent = 0  # frames sent in all
         self.tx = Counter()  # frames sent, by (kind, data length)
         self.rx = Counter()  # frames received, by (kind, data length)
         self.rx_errors = Counter()  # undecodable frames, by reason
@@ -81,6 +82,7 @@ class CanMaster:
     def _send(self, kind: str, arbitration_id: int, data: bytes, timestamp: float) -> None:
         msg = Frame.standard(arbitration_id, data, timestamp, self.channel_name)
         self.bus.send(msg)
+        self.sent += 1
         self.tx[kind, len(data)] += 1
         if self.listener is not None:
             self.listener.on_message_received(msg)
@@ -161,13 +163,20 @@ class CanMaster:
                 msg.channel = self.channel_name
             self.listener.on_message_received(msg)
 
-    def poll(self, timeout_s: float = 0.0) -> int:
-        """Handle every frame already received (waiting up to ``timeout_s`` for the first)."""
+    def poll(self, timeout_s: float = 0.0, count: int | None = None) -> int:
+        """Handle every frame already received (waiting up to ``timeout_s`` for the first), or
+        exactly ``count`` frames when the caller knows how many are waiting (lockstep)."""
         n = 0
         recv = self.bus.recv
+        handle = self.handle
+        if count is not None:
+            while n < count and (msg := recv(0.0)) is not None:
+                handle(msg)
+                n += 1
+            return n
         msg = recv(timeout_s)
         while msg is not None:
-            self.handle(msg)
+            handle(msg)
             n += 1
             msg = recv(0.0)
         return n

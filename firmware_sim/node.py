@@ -24,11 +24,18 @@ class SimBusNode:
         self.bus.send(Frame.standard(arbitration_id, data, timestamp, self.channel_name))
         self.tx += 1
 
-    def poll(self, timeout_s: float = 0.0) -> int:
-        """Handle every frame already received (waiting up to ``timeout_s`` for the first)."""
+    def poll(self, timeout_s: float = 0.0, count: int | None = None) -> int:
+        """Handle every frame already received (waiting up to ``timeout_s`` for the first), or
+        exactly ``count`` frames when the caller knows how many are waiting (lockstep)."""
         n = 0
         recv = self.bus.recv
         handle = self.sim.handle
+        if count is not None:
+            while n < count and (msg := recv(0.0)) is not None:
+                handle(msg.arbitration_id, msg.data, msg.timestamp, None, msg.is_error_frame)
+                n += 1
+            self.rx += n
+            return n
         msg = recv(timeout_s)
         while msg is not None:
             handle(msg.arbitration_id, msg.data, msg.timestamp, None, msg.is_error_frame)
