@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple, Sequence
 
-from .linalg import NotPositiveDefiniteError, mat_t_vec, matvec, solve_spd
+from .linalg import NotPositiveDefiniteError, mat_t_vec, solve_spd
 from .models import ArmModel, Vector
 from .trajectory import Desired, SumOfSines
 
@@ -96,16 +96,13 @@ def computed_torque(
     model: ArmModel, p: Sequence[float], q: Sequence[float], qd: Sequence[float],
     desired: Desired, e: Sequence[float], ed: Sequence[float], gains: Gains,
 ) -> Vector:
-    """Control law (3)-(4) with the estimates p.
-
-    Because the model is linear in its parameters, M^ qdd* + Q^ = W(q, qd, qdd*) p^: one
-    regressor evaluation gives the whole law, for any model.
-    """
+    """Control law (3)-(4) with the estimates p: tau = M^ qdd* + Q^, the model's inverse
+    dynamics at qdd* = qdd_d + Kv E' + Kp E under the estimated parameters."""
     qdd_star = [
         a + kv * edj + kp * ej
         for a, kv, edj, kp, ej in zip(desired.acceleration, gains.kv, ed, gains.kp, e)
     ]
-    return matvec(model.regressor(q, qd, qdd_star), p)
+    return model.inverse_dynamics(p, q, qd, qdd_star)
 
 
 def update_law(

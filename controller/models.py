@@ -47,6 +47,20 @@ class ArmModel(Protocol):
         """qdd = M(p, q)^-1 (tau - Q(p, q, qd)); see `generic_forward_dynamics`."""
         ...
 
+    def inverse_dynamics(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float],
+                         qdd: Sequence[float]) -> Vector:
+        """tau = M(p, q) qdd + Q(p, q, qd) = W(q, qd, qdd) p (exact sgn friction)."""
+        ...
+
+
+def generic_inverse_dynamics(
+    model: ArmModel, p: Sequence[float], q: Sequence[float], qd: Sequence[float], qdd: Sequence[float],
+) -> Vector:
+    """tau = W(q, qd, qdd) p, for a model without a closed form."""
+    from .linalg import matvec
+
+    return matvec(model.regressor(q, qd, qdd), p)
+
 
 def generic_forward_dynamics(
     model: ArmModel, p: Sequence[float], q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
@@ -153,6 +167,29 @@ class TwoLinkArm:
         r2 = tau[1] - (h * s2 * qd1 * qd1 + g12 + k2 * f2 + v2 * qd2)
         det = m11 * m22 - m12 * m12
         return ((m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
+
+    def inverse_dynamics(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float],
+                         qdd: Sequence[float]) -> Vector:
+        """tau = M qdd + Q = W p in closed form: the control law (3) evaluates it every cycle
+        (same algebra as `regressor`; a test checks them against each other)."""
+        m1, m2, k1, v1, k2, v2 = p
+        l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
+        q1, q2 = q
+        qd1, qd2 = qd
+        a1, a2 = qdd
+        s1 = math.sin(q1)
+        s2 = math.sin(q2)
+        c2 = math.cos(q2)
+        s12 = math.sin(q1 + q2)
+        l1l2c2 = l1 * l2 * c2
+        l1l2s2 = l1 * l2 * s2
+        l2sq = l2 * l2
+        g12 = l2 * g * s12
+        w12 = ((l1 * l1 + l2sq + 2.0 * l1l2c2) * a1 + (l2sq + l1l2c2) * a2 + l1 * g * s1 + g12
+               - l1l2s2 * qd2 * qd2 - 2.0 * l1l2s2 * qd1 * qd2)
+        w22 = (l2sq + l1l2c2) * a1 + l2sq * a2 + l1l2s2 * qd1 * qd1 + g12
+        return [m1 * (l1 * l1 * a1 + l1 * g * s1) + m2 * w12 + k1 * sgn(qd1) + v1 * qd1,
+                m2 * w22 + k2 * sgn(qd2) + v2 * qd2]
 
     def regressor(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float]) -> Matrix:
         """W(theta, theta_dot, theta_ddot) of (43)-(44), so that tau = W p."""

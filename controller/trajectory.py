@@ -31,6 +31,9 @@ class SumOfSines:
     def __post_init__(self) -> None:
         if len(self.offsets_rad) != len(self.terms):
             raise ValueError(f"{len(self.offsets_rad)} offsets for {len(self.terms)} joints")
+        # per term (A, w, phi, A w, A w^2): evaluated every cycle, so computed once
+        object.__setattr__(self, "_coefficients", tuple(
+            tuple((a, w, ph, a * w, a * w * w) for a, w, ph in joint) for joint in self.terms))
 
     @property
     def n_joints(self) -> int:
@@ -40,16 +43,17 @@ class SumOfSines:
         pos = []
         vel = []
         acc = []
-        for offset, terms in zip(self.offsets_rad, self.terms):
+        sin, cos = math.sin, math.cos
+        for offset, terms in zip(self.offsets_rad, self._coefficients):  # type: ignore[attr-defined]
             p = offset
             v = 0.0
             a = 0.0
-            for amp, w, phase in terms:
+            for amp, w, phase, aw, aww in terms:
                 arg = w * t_s + phase
-                s = math.sin(arg)
+                s = sin(arg)
                 p += amp * s
-                v += amp * w * math.cos(arg)
-                a -= amp * w * w * s
+                v += aw * cos(arg)
+                a -= aww * s
             pos.append(p)
             vel.append(v)
             acc.append(a)

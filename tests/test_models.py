@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from controller.models import MODELS, TwoLinkArm, generic_forward_dynamics, sgn
+from controller.models import MODELS, TwoLinkArm, generic_forward_dynamics, generic_inverse_dynamics, sgn
 
 # ---------------------------------------------------------------- strategies
 
@@ -247,3 +247,18 @@ def test_mass_matrix_is_symmetric_positive_definite(arm, m1, m2, q):
     # the determinant in closed form: m1 m2 l1^2 l2^2 + m2^2 l1^2 l2^2 sin^2 q2 > 0
     det = m1 * m2 * arm.l1_m**2 * arm.l2_m**2 + (m2 * arm.l1_m * arm.l2_m * math.sin(q[1])) ** 2
     assert np.linalg.det(m) == pytest.approx(det, rel=1e-8)
+
+
+def test_inverse_dynamics_is_the_regressor_times_the_parameters():
+    """The closed-form inverse dynamics the control law uses equals W(q, qd, qdd) p and
+    M qdd + Q (exact sgn), on random states."""
+    rng = np.random.default_rng(7)
+    arm = TwoLinkArm(l1_m=0.8, l2_m=1.3, g_mps2=9.81)
+    for _ in range(200):
+        p = rng.uniform(0.1, 6.0, 6)
+        q, qd, qdd = rng.uniform(-3, 3, 2), rng.uniform(-4, 4, 2), rng.uniform(-20, 20, 2)
+        tau = np.array(arm.inverse_dynamics(p, q, qd, qdd))
+        assert np.allclose(tau, np.array(arm.regressor(q, qd, qdd)) @ p, rtol=1e-12, atol=1e-9)
+        m = np.array(arm.mass_matrix(p, q))
+        assert np.allclose(tau, m @ qdd + np.array(arm.bias(p, q, qd)), rtol=1e-12, atol=1e-9)
+        assert np.allclose(tau, generic_inverse_dynamics(arm, p, q, qd, qdd), rtol=1e-12, atol=1e-9)
