@@ -144,9 +144,7 @@ def _realtime_checks(s: dict) -> None:
     b = s["bus"]
     check_interface(b["interface"], b["channel"])
     load = load_for_cycle(len(b["nodes"]), s["timing"]["rate_hz"], b["tpdo2_every"], b["bitrate"])
-    if load > 100.0:  # the scenario's own check refuses this too; kept here for mappings built in code
-        raise UsageError(f"timing.rate_hz: {s['timing']['rate_hz']:g} Hz needs {load:.1f} % of a {b['bitrate']:g} bit/s bus")
-    if load > 80.0:
+    if load > 80.0:  # above 100 % the scenario itself is refused (canarm.scenario)
         print(f"canarm: warning: {s['timing']['rate_hz']:g} Hz with {len(b['nodes'])} drives needs {load:.1f} % of a "
               f"{b['bitrate']:g} bit/s bus (worst-case stuffing): little headroom on a real bus", file=sys.stderr)
     warning = leaves_host_warning(b["interface"])
