@@ -84,6 +84,12 @@ class ArmPlant:
                 return
             acc = self.locked_acceleration(locked)
             self.velocity = [0.0 if held else v for v, held in zip(self.velocity, locked)]
+            if isinstance(self.position, np.ndarray):  # the vector RK4 below: keep vectors
+                locked_acc = acc
+                self.velocity = np.array(self.velocity)
+
+                def acc(q: Sequence[float], qd: Sequence[float], tau: Sequence[float]) -> np.ndarray:
+                    return np.asarray(locked_acc(q, qd, tau), dtype=float)
         # ceil, but a period that is the bound plus rounding noise (1e-3 from differenced
         # timestamps is 0.0010000000000000009) stays one substep
         n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))

@@ -273,3 +273,23 @@ def test_the_two_joint_rk4_is_the_general_rk4_written_out():
         a = _rk4(plant.acceleration, plant.position, plant.velocity, tau, 3, 4e-4)
         b = _rk4_two_joints(plant.acceleration, plant.position, plant.velocity, tau, 3, 4e-4)
         assert np.allclose(a, b, rtol=1e-13, atol=1e-15)
+
+
+def test_a_urdf_arm_with_some_joints_braked_integrates_on_vectors():
+    """A URDF arm (numpy state, the vector RK4) with some drives powered and others still
+    braked, as when the drives of several buses enable at their own bus's SYNC in real time:
+    the held joints stay put and the others move (the braked dynamics returned lists, which the
+    vector RK4 could not scale)."""
+    pytest.importorskip("pinocchio")
+    from canarm.run.setup import build
+    from canarm.scenario import load
+
+    plant = build(load("ur5-payload")).simulator().plant
+    q0 = np.array(plant.position, dtype=float)
+    locked = [True, True, False, False, True, True]
+    for _ in range(20):
+        plant.step([0.0] * 6, 1e-3, locked=locked)
+    q = np.asarray(plant.position)
+    assert isinstance(plant.position, np.ndarray) and isinstance(plant.velocity, np.ndarray)
+    assert np.array_equal(q[[0, 1, 4, 5]], q0[[0, 1, 4, 5]])
+    assert np.all(np.abs(q[[2, 3]] - q0[[2, 3]]) > 1e-6)  # gravity swings the free elbow and wrist
