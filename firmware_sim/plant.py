@@ -79,7 +79,8 @@ class ArmPlant:
         acc = self.acceleration
         if locked is not None and any(locked):
             if all(locked):  # everything held: the arm stands still
-                self.velocity = [0.0] * len(self.velocity)
+                self.velocity = np.zeros(len(self.velocity)) if isinstance(self.position, np.ndarray) \
+                    else [0.0] * len(self.velocity)
                 self.t_s += dt_s
                 return
             acc = self.locked_acceleration(locked)

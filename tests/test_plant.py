@@ -278,8 +278,8 @@ def test_the_two_joint_rk4_is_the_general_rk4_written_out():
 def test_a_urdf_arm_with_some_joints_braked_integrates_on_vectors():
     """A URDF arm (numpy state, the vector RK4) with some drives powered and others still
     braked, as when the drives of several buses enable at their own bus's SYNC in real time:
-    the held joints stay put and the others move (the braked dynamics returned lists, which the
-    vector RK4 could not scale)."""
+    the held joints stay put and the others move, and the state stays vectors (the braked
+    dynamics returned lists, which the vector RK4 could not scale, and all-braked set a list)."""
     pytest.importorskip("pinocchio")
     from canarm.run.setup import build
     from canarm.scenario import load
@@ -293,3 +293,5 @@ def test_a_urdf_arm_with_some_joints_braked_integrates_on_vectors():
     assert isinstance(plant.position, np.ndarray) and isinstance(plant.velocity, np.ndarray)
     assert np.array_equal(q[[0, 1, 4, 5]], q0[[0, 1, 4, 5]])
     assert np.all(np.abs(q[[2, 3]] - q0[[2, 3]]) > 1e-6)  # gravity swings the free elbow and wrist
+    plant.step([0.0] * 6, 1e-3, locked=[True] * 6)  # every drive off again (a quick stop)
+    assert isinstance(plant.velocity, np.ndarray) and not plant.velocity.any()
