@@ -61,7 +61,7 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
 
     interface = bus_cfg.interface
     channel = bus_cfg.channel if channel is None else channel
-    check_interface(interface, bus_cfg.channel)
+    check_interface(interface, channel)
     kwargs = dict(bus_cfg.options)
     if interface not in _NO_BITRATE:
         kwargs.setdefault("bitrate", bus_cfg.bitrate)
@@ -79,17 +79,39 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
 _private_ids = itertools.count()
 
 
-def open_private_pair(bus_cfg: Bus, tag: str) -> tuple[Any, Any]:
+def open_private_pair(bus_cfg: Bus, tag: str, channel: str | None = None) -> tuple[Any, Any]:
     """The controller's and the drives' buses on a channel of their own (an in-process
     interface such as ``virtual``), so that runs in one process never hear each other; if the
-    second cannot be opened, the first is shut down again."""
-    channel = f"{bus_cfg.channel}-{tag}-{next(_private_ids)}"
+    second cannot be opened, the first is shut down again.  ``channel``: the bus's (default
+    ``bus.channel``)."""
+    channel = f"{bus_cfg.channel if channel is None else channel}-{tag}-{next(_private_ids)}"
     first = open_bus(bus_cfg, channel)
     try:
         return first, open_bus(bus_cfg, channel)
     except BaseException:
         first.shutdown()
         raise
+
+
+def open_buses(bus_cfg: Bus, channels: list[str], tag: str | None = None) -> tuple[list[Any], list[Any]]:
+    """One bus per channel (``bus.buses``): the controller's, and with ``tag`` (an in-process
+    interface) the drives' too, each pair private as in `open_private_pair`; what was opened
+    is shut down again if one cannot be."""
+    ctrl: list[Any] = []
+    sim: list[Any] = []
+    try:
+        for ch in channels:
+            if tag is None:
+                ctrl.append(open_bus(bus_cfg, ch))
+            else:
+                a, b = open_private_pair(bus_cfg, tag, ch)
+                ctrl.append(a)
+                sim.append(b)
+    except BaseException:
+        for b in [*ctrl, *sim]:
+            b.shutdown()
+        raise
+    return ctrl, sim
 
 
 def socketcan_available() -> bool:

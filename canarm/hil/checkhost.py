@@ -6,7 +6,8 @@ request per deadline to an echo responder on the bus (the simulated drives' proc
 thread, idle: no SYNC ever starts them), which records when each request reached it.  The
 verdict is `verdict.host_verdict` on both: the wake-up intervals stand for the SYNCs this host
 would send, the responder's request gaps for what a drive would receive (SYNC and RPDO1
-alike: one per cycle), against the scenario's drive watchdogs.
+alike: one per cycle), against the scenario's drive watchdogs.  With several buses the echo
+probe runs on the first.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ def check_host(s: Scenario, seconds: float, out_dir: Path, *, rt: bool = True, p
     setup = build(s)
     b = s.bus
     interface = b.interface
-    check_interface(interface, b.channel)
+    channel = setup.bus_channels[0]  # several buses: the echo probe runs on the first
+    check_interface(interface, channel)
     rate = float(s.timing.rate_hz)
     period_ns = round(1e9 / rate)
     spin = spin_ns(s.timing)
@@ -45,15 +47,15 @@ def check_host(s: Scenario, seconds: float, out_dir: Path, *, rt: bool = True, p
     in_process = interface in IN_PROCESS_INTERFACES
     sim_bus = None
     if in_process:
-        bus, sim_bus = open_private_pair(b, "check")
+        bus, sim_bus = open_private_pair(b, "check", channel)
     else:
-        bus = open_bus(b)
+        bus = open_bus(b, channel)
     peer: SimThread | SimProcess | None = None
     sim: dict[str, Any] | None = None
     try:
         if in_process:
-            peer = SimThread(setup, sim_bus, log_channel(b.channel), rt=rt, priority=priority, cpu=sim_cpu,
-                             interface=interface, channel=b.channel)
+            peer = SimThread(setup, sim_bus, log_channel(channel), rt=rt, priority=priority, cpu=sim_cpu,
+                             interface=interface, channel=channel)
             peer.start()
             peer.ready.wait(ready_timeout_s)
             peer.check()

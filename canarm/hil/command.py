@@ -7,9 +7,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from protocol.busload import load_for_cycle
 
-from .buses import IN_PROCESS_INTERFACES, check_interface, leaves_host_warning, log_channel, open_bus
+import msgspec
+
+from .buses import IN_PROCESS_INTERFACES, BusOpenError, check_interface, leaves_host_warning, log_channel, open_buses
 from .drives import READY_LINE, SIM_JSON, run_sim
 from .loop import RealtimeOptions
 from .realtime import resolve_watchdogs, run_realtime
@@ -17,6 +18,7 @@ from .report import markdown, summary_lines, write_timing_csv
 from .report import write_plots as write_timing_plots
 from .scheduler import RealtimeSettings, default_cpus
 from ..run.report import summary_table, write_json
+from ..plan import bus_loads
 from ..run.setup import build
 from ..scenario import Scenario
 from ..usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir
@@ -37,17 +39,51 @@ def rt_options(args: argparse.Namespace, s: Scenario, progress: object) -> Realt
     )
 
 
-def realtime_checks(s: Scenario) -> None:
-    """Before anything starts: the interface, the bus capacity, where udp frames go."""
+def with_channels(args: argparse.Namespace, s: Scenario) -> Scenario:
+    """``--channel`` with several buses (``bus.buses``): a comma-separated list, one channel per
+    bus in order (e.g. ``vcan0,vcan1,vcan2``), replacing each bus's channel."""
     b = s.bus
-    if b.buses:
-        raise UsageError(f"bus.buses: real time runs on one bus so far; {len(b.buses)} buses run in lockstep only "
-                         "(canarm run without --realtime)")
-    check_interface(b.interface, b.channel)
-    load = load_for_cycle(len(b.nodes), s.timing.rate_hz, b.tpdo2_every, b.bitrate)
-    if load > 80.0:  # above 100 % the scenario itself is refused (canarm.scenario)
-        print(f"canarm: warning: {s.timing.rate_hz:g} Hz with {len(b.nodes)} drives needs {load:.1f} % of a "
-              f"{b.bitrate:g} bit/s bus (worst-case stuffing): little headroom on a real bus", file=sys.stderr)
+    text = getattr(args, "channel", None)
+    if not b.buses or text is None:
+        return s
+    channels = [c.strip() for c in text.split(",")]
+    if len(channels) != len(b.buses) or not all(channels):
+        raise UsageError(f"--channel {text!r}: bus.buses has {len(b.buses)} buses, so give {len(b.buses)} channels "
+                         f"separated by commas, one per bus in order (e.g. {','.join(x.channel for x in b.buses)})")
+    buses = tuple(msgspec.structs.replace(x, channel=c) for x, c in zip(b.buses, channels))
+    return msgspec.structs.replace(s, bus=msgspec.structs.replace(b, buses=buses, channel=channels[0]))
+
+
+def check_channels(s: Scenario) -> None:
+    """Each bus's channel works on the interface, and no two buses share one (they would hear
+    each other's SYNCs)."""
+    b = s.bus
+    if not b.buses:
+        check_interface(b.interface, b.channel)
+        return
+    seen: set[str] = set()
+    for i, x in enumerate(b.buses):
+        try:
+            check_interface(b.interface, x.channel)
+        except BusOpenError as exc:
+            raise BusOpenError(str(exc).replace("bus.channel:", f"bus.buses[{i}].channel:", 1)) from None
+        if x.channel in seen:
+            raise UsageError(f"bus.buses[{i}].channel: {x.channel!r} is another bus's channel too; in real time each "
+                             "bus needs its own (e.g. --channel vcan0,vcan1,vcan2)")
+        seen.add(x.channel)
+
+
+def realtime_checks(s: Scenario) -> None:
+    """Before anything starts: the interface and each bus's channel, the bus capacity (per
+    bus), where udp frames go."""
+    b = s.bus
+    check_channels(s)
+    for plan in bus_loads(s):
+        if plan.load_percent > 80.0:  # above 100 % the scenario itself is refused (canarm.scenario)
+            where = f"bus {plan.name}" if b.buses else "a"
+            print(f"canarm: warning: {s.timing.rate_hz:g} Hz with {len(plan.nodes)} drives needs "
+                  f"{plan.load_percent:.1f} % of {where} {plan.bitrate:g} bit/s bus (worst-case stuffing): "
+                  "little headroom on a real bus", file=sys.stderr)
     warning = leaves_host_warning(b.interface)
     if warning:
         print(f"canarm: warning: {warning}", file=sys.stderr)
@@ -57,6 +93,7 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
     """``canarm run --realtime`` (with_sim) and ``canarm control``."""
     if s.output.compare_baseline:
         raise UsageError("--compare-baseline runs in lockstep only")
+    s = with_channels(args, s)
     realtime_checks(s)
     out = out_dir(args.out, s.name)
     progress = None if args.quiet else sys.stderr
@@ -93,12 +130,9 @@ def control(args: argparse.Namespace, s: Scenario) -> int:
 
 def sim(args: argparse.Namespace, s: Scenario) -> int:
     """``canarm sim``: the simulated drives alone on a bus."""
-    s = resolve_watchdogs(s, getattr(args, "strict", False))
+    s = with_channels(args, resolve_watchdogs(s, getattr(args, "strict", False)))
     b = s.bus
-    if b.buses:
-        raise UsageError(f"bus.buses: real time runs on one bus so far; {len(b.buses)} buses run in lockstep only "
-                         "(canarm run without --realtime)")
-    check_interface(b.interface, b.channel)
+    check_channels(s)
     if b.interface in IN_PROCESS_INTERFACES:
         raise UsageError(f"bus.interface {b.interface!r} lives inside one process: use canarm run --realtime, "
                          "which runs the drives as a thread")
@@ -113,21 +147,29 @@ def sim(args: argparse.Namespace, s: Scenario) -> int:
         warning = leaves_host_warning(b.interface)
         if warning:
             print(f"canarm: warning: {warning}", file=sys.stderr)
-    bus = open_bus(b)
+    setup_channels = setup.bus_channels
+    buses, _ = open_buses(b, setup_channels)
+    several = len(buses) > 1
     _, auto_cpu = default_cpus()
     cpu = None if args.no_cpu else (auto_cpu if args.cpu is None else args.cpu)
     try:
         with RealtimeSettings(enabled=not args.no_rt, priority=args.priority, cpu=cpu) as rts:
             def ready() -> None:
-                print(f"{READY_LINE} on {b.interface} {b.channel}, nodes {list(b.nodes)}, {s.timing.rate_hz:g} Hz",
-                      flush=True)
+                if several:
+                    where = ", ".join(f"{ch} (nodes {list(ns)})" for ch, ns in zip(setup_channels, setup.bus_nodes))
+                else:
+                    where = f"{b.channel}, nodes {list(b.nodes)}"
+                print(f"{READY_LINE} on {b.interface} {where}, {s.timing.rate_hz:g} Hz", flush=True)
 
-            out = run_sim(setup, bus, channel_name=log_channel(b.channel), stop=args.stop,
-                          idle_timeout_s=args.idle_timeout, parent_pid=args.exit_with_parent, on_ready=ready,
-                          settings=rts.as_list(), interface=b.interface, channel=b.channel,
-                          progress=None if args.quiet else sys.stderr, json_path=json_path)
+            names = [log_channel(ch) for ch in setup_channels]
+            out = run_sim(setup, buses if several else buses[0], channel_name=names if several else names[0],
+                          stop=args.stop, idle_timeout_s=args.idle_timeout, parent_pid=args.exit_with_parent,
+                          on_ready=ready, settings=rts.as_list(), interface=b.interface,
+                          channel=",".join(setup_channels), progress=None if args.quiet else sys.stderr,
+                          json_path=json_path)
     finally:
-        bus.shutdown()
+        for bus in buses:
+            bus.shutdown()
     if not args.quiet:
         print(f"drive side report: {json_path}")
     return EXIT_OK if out["status"] == "stopped" else EXIT_RUN_FAILED
@@ -143,6 +185,7 @@ def check_host(args: argparse.Namespace, s: Scenario) -> int:
         s = scn.load(s, [f"timing.rate_hz={args.rate}"])
     if not args.seconds > 0:
         raise UsageError(f"--seconds: expected a number > 0, got {args.seconds:g}")
+    s = with_channels(args, s)
     realtime_checks(s)
     out = out_dir(args.out, f"{s.name}-check-host")
     r = run_check(s, args.seconds, out, rt=not args.no_rt, priority=args.priority, stop=getattr(args, "stop", None),

@@ -10,6 +10,12 @@ Its lifetime is its controller's: a thread is stopped by it, a child process by 
 ends by itself when its parent exits.  Alone (``canarm sim``), it also stops after
 ``idle_timeout_s`` without SYNC once SYNCs have started.  It then switches the power stages
 off and always writes its JSON.
+
+Several buses (``bus.buses``): one `SimBusNode` per bus on one `DriveSimulator`, every bus
+received through one `BusSet`.  Each bus's SYNC latches and samples that bus's drives, with
+the wall time since that bus's previous SYNC; the SYNCs of one cycle (one per bus, within half
+a period of the first) carry the first one's time, so the arm advances once per cycle.  The
+report's SYNC figures are the first bus's, and ``buses`` has each bus's own.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from protocol.errors import ProtocolError
 from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, Function
 
 from .buses import BusOpenError, kind_table
+from .busset import BusSet
 from .floors import PING_BASE, stats_us
 from .loop import Stopper
 from .scheduler import RealtimeSettings
@@ -53,7 +60,7 @@ def run_sim(
     setup: RunSetup,
     bus: Any,
     *,
-    channel_name: str | None = None,
+    channel_name: str | list[str] | None = None,
     stop: Any = None,
     idle_timeout_s: float = 2.0,
     parent_pid: int | None = None,
@@ -71,22 +78,29 @@ def run_sim(
     It also measures what a drive's watchdogs would see: the gaps between SYNCs, between the
     valid RPDO1s of each node and between echo requests, on the bus's timestamps when they are
     on this machine's wall clock (the time the frame reached this side, before this process
-    got to run), else on the time it handled the frame."""
+    got to run), else on the time it handled the frame.  ``bus`` and ``channel_name``: one
+    each, or a list (one per bus of ``setup.bus_nodes``)."""
     from firmware_sim.node import SimBusNode
 
     s = setup.scenario
     nodes = list(s.bus.nodes)
     sim = setup.simulator()
+    raw_buses = bus if isinstance(bus, list) else [bus]
+    n_bus = len(raw_buses)
+    several = n_bus > 1
+    names = channel_name if isinstance(channel_name, list) else [channel_name] * n_bus
     # Fault injection on the frames the drives send; its clock, like the controller's, is
     # bus time: seconds since the first SYNC (0 until then).
     first_sync: list[int] = []
     injected: list[dict] = []
+    tx_buses = list(raw_buses)
     if s.faults:
         from ..run.faults import FaultInjector
 
-        bus = FaultInjector(bus, s.faults, "drive", s.seed,
-                            lambda: (time.monotonic_ns() - first_sync[0]) / 1e9 if first_sync else 0.0, injected)
-    node = SimBusNode(bus, sim, channel_name)
+        tx_buses = [FaultInjector(b, s.faults, "drive", s.seed,
+                                  lambda: (time.monotonic_ns() - first_sync[0]) / 1e9 if first_sync else 0.0, injected)
+                    for b in raw_buses]
+    sim_nodes = [SimBusNode(b, sim, name, i if several else None) for i, (b, name) in enumerate(zip(tx_buses, names))]
     kinds = kind_table(nodes)
     tx: Counter = Counter()
     rx: Counter = Counter()
@@ -114,31 +128,38 @@ def run_sim(
     epoch0 = time.time()
     rpdo_index = {pf.cob_id(Function.RPDO1, n): j for j, n in enumerate(nodes)}
     rpdo_len = pf.RPDO1_FRAME.codec.size
-    arrivals = Arrivals(len(nodes))
+    arrivals = Arrivals(len(nodes), n_bus)
     on_wall: bool | None = None  # are the bus's timestamps on this machine's wall clock?
     next_parent_check = t0
     if hasattr(sim, "start"):
         sim.start(0.0)
     if on_ready is not None:
         on_ready()
-    sync_ns = array("q")
-    counters = array("h")
-    last_sync: int | None = None
+    sync_ns = [array("q") for _ in range(n_bus)]  # per bus
+    counters = [array("h") for _ in range(n_bus)]
+    rx_bus = [Counter() for _ in range(n_bus)]
+    last_syncs: list[int | None] = [None] * n_bus
+    last_sync: int | None = None  # any bus's
+    cycle_ns = 0  # several buses: the first SYNC of this cycle, and the buses whose SYNC came since
+    cycle_buses: set[int] = set()
+    half_period_ns = period_ns // 2
     echoes = 0
     error_frames = 0
     reason = "stopped"
     error: str | None = None
-    recv = bus.recv
+    rx_set = BusSet(raw_buses, "canarm-sim-rx")
+    recv = rx_set.recv
     t = t0
     try:
         while True:
             if stop():
                 reason = stop.requested or "stop requested"
                 break
-            msg = recv(timeout_s)
+            got = recv(timeout_s)
             t = mono()
             ts = (t - t0) / 1e9
-            if msg is not None:
+            if got is not None:
+                i, msg = got
                 cid = msg.arbitration_id
                 if on_wall is None:
                     on_wall = abs(msg.timestamp - time.time()) < 0.5
@@ -146,29 +167,44 @@ def run_sim(
                 if cid == ECHO_REQUEST_ID:
                     if len(msg.data) == 8 and pf.echo_sequence(msg.data) < PING_BASE:  # a probe cycle, not a ping
                         arrivals.echo.append(at)
-                    bus.send(can.Message(arbitration_id=ECHO_REPLY_ID, data=msg.data, is_extended_id=False))
+                    tx_buses[i].send(can.Message(arbitration_id=ECHO_REPLY_ID, data=msg.data, is_extended_id=False))
                     echoes += 1
                 elif msg.is_error_frame:
                     error_frames += 1
-                    if takes_error_flag:
+                    if several:
+                        handle(cid, msg.data, ts, None, True, i)
+                    elif takes_error_flag:
                         handle(cid, msg.data, ts, is_error_frame=True)
                 elif cid not in own:
-                    rx[kinds.get(cid, "other")] += 1
+                    kind = kinds.get(cid, "other")
+                    rx[kind] += 1
+                    if several:
+                        rx_bus[i][kind] += 1
                     j = rpdo_index.get(cid)
                     if j is not None and len(msg.data) == rpdo_len:
                         arrivals.rpdo[j].append(at)
                     if cid == sync_id:
-                        arrivals.sync.append(at)
-                        elapsed = (t - last_sync) / 1e9 if last_sync is not None else None
-                        last_sync = t
+                        arrivals.syncs[i].append(at)
+                        prev = last_syncs[i]
+                        elapsed = (t - prev) / 1e9 if prev is not None else None
+                        last_sync = last_syncs[i] = t
                         if not first_sync:
                             first_sync.append(t)
-                        sync_ns.append(t)
+                        sync_ns[i].append(t)
                         try:
-                            counters.append(pf.decode_sync(msg.data).counter)
+                            counters[i].append(pf.decode_sync(msg.data).counter)
                         except ProtocolError:
-                            counters.append(-1)
-                        handle(cid, msg.data, ts, elapsed)
+                            counters[i].append(-1)
+                        if several:
+                            if i in cycle_buses or t - cycle_ns > half_period_ns:  # a new cycle
+                                cycle_ns = t
+                                cycle_buses.clear()
+                            cycle_buses.add(i)
+                            handle(cid, msg.data, (cycle_ns - t0) / 1e9, elapsed, False, i)
+                        else:
+                            handle(cid, msg.data, ts, elapsed)
+                    elif several:
+                        handle(cid, msg.data, ts, None, False, i)
                     else:
                         handle(cid, msg.data, ts)
             if tick is not None:
@@ -185,6 +221,7 @@ def run_sim(
         error = f"{type(exc).__name__}: {exc}"
         raise
     finally:
+        rx_set.close()
         t_stop = (mono() - t0) / 1e9
         if hasattr(sim, "stop"):
             sim.stop(t_stop)
@@ -192,16 +229,22 @@ def run_sim(
             for d in sim.drives:
                 d.active_torque_raw = 0
                 d.active_torque_Nm = 0.0
-        out = _sim_report(setup, sim, sync_ns, counters, period_ns, tx, injected,
+        out = _sim_report(setup, sim, sync_ns[0], counters[0], period_ns, tx, injected,
                           (first_sync[0] - t0) / 1e9 if first_sync else None, rx, echoes, error_frames,
                           status="failed" if error else "stopped", reason=error or reason,
                           settings=settings or [], interface=interface, channel=channel,
-                          wall_s=(mono() - t0) / 1e9, node_tx=node.tx, t0_ns=t0)
+                          wall_s=(mono() - t0) / 1e9, node_tx=sum(x.tx for x in sim_nodes), t0_ns=t0)
+        if several:
+            out["buses"] = [{"channel": ch, "nodes": list(ns), **_sync_figures(sync_ns[b], counters[b], period_ns),
+                             "frames_rx": dict(sorted(rx_bus[b].items())), "frames_tx_total": sim_nodes[b].tx}
+                            for b, (ch, ns) in enumerate(zip(setup.bus_channels, setup.bus_nodes))]
         out["gaps"] = arrivals.summary(nodes, setup.period_s, s.drive.sync_timeout_periods,
-                                       s.drive.rpdo_timeout_ms / 1e3, "bus timestamps" if on_wall else "handled times")
+                                       s.drive.rpdo_timeout_ms / 1e3, "bus timestamps" if on_wall else "handled times",
+                                       setup.bus_channels if several else None)
         sim.send = base_send
         if s.faults:
-            bus.shutdown()  # the fault injector only: the caller closes the bus it opened
+            for b in tx_buses:
+                b.shutdown()  # the fault injectors only: the caller closes the buses it opened
         if json_path is not None:
             write_json(json_path, out)
         if progress is not None:
@@ -212,11 +255,8 @@ def run_sim(
     return out
 
 
-def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, period_ns: int, tx: Counter,
-                injected_events: list[dict], first_sync_s: float | None,
-                rx: Counter, echoes: int, error_frames: int, *, status: str, reason: str,
-                settings: list[dict[str, Any]], interface: str, channel: str, wall_s: float, node_tx: int,
-                t0_ns: int) -> dict[str, Any]:
+def _sync_figures(sync_ns: array, counters: array, period_ns: int) -> dict[str, Any]:
+    """One bus's SYNCs as a drive on it measures them."""
     t = np.frombuffer(sync_ns, dtype=np.int64)
     d = np.diff(t) if t.size > 1 else np.empty(0, dtype=np.int64)
     k = np.maximum(1, np.rint(d / period_ns)).astype(np.int64) if d.size else d
@@ -226,6 +266,22 @@ def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, peri
         counter_gaps = int(np.count_nonzero(step))
     else:
         counter_gaps = 0
+    return {
+        "syncs": int(t.size),
+        # What a drive measures: |SYNC inter-arrival − nominal period| (intervals spanning a
+        # skipped cycle are counted in sync_gaps instead).
+        "sync_jitter_us": stats_us(np.abs(d - k * period_ns)[k == 1] if d.size else d),
+        "sync_interval_us": stats_us(d),
+        "sync_gaps": int(np.count_nonzero(k > 1)) if d.size else 0,
+        "sync_counter_gaps": counter_gaps,
+    }
+
+
+def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, period_ns: int, tx: Counter,
+                injected_events: list[dict], first_sync_s: float | None,
+                rx: Counter, echoes: int, error_frames: int, *, status: str, reason: str,
+                settings: list[dict[str, Any]], interface: str, channel: str, wall_s: float, node_tx: int,
+                t0_ns: int) -> dict[str, Any]:
     drives = getattr(sim, "drives", [])
     return {
         "canarm_sim": SIM_REPORT_VERSION,
@@ -235,13 +291,7 @@ def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, peri
         "channel": channel,
         "nodes": list(setup.scenario.bus.nodes),
         "rate_hz": setup.scenario.timing.rate_hz,
-        "syncs": int(t.size),
-        # What a drive measures: |SYNC inter-arrival − nominal period| (intervals spanning a
-        # skipped cycle are counted in sync_gaps instead).
-        "sync_jitter_us": stats_us(np.abs(d - k * period_ns)[k == 1] if d.size else d),
-        "sync_interval_us": stats_us(d),
-        "sync_gaps": int(np.count_nonzero(k > 1)) if d.size else 0,
-        "sync_counter_gaps": counter_gaps,
+        **_sync_figures(sync_ns, counters, period_ns),
         "frames_rx": dict(sorted(rx.items())),
         "frames_tx": dict(sorted(tx.items())),
         "frames_tx_total": node_tx,
@@ -264,8 +314,9 @@ class SimThread(threading.Thread):
     """The drives in a thread of this process (virtual buses are in-process).  A failure is
     stored in ``error`` and re-raised by the control loop."""
 
-    def __init__(self, setup: RunSetup, bus: Any, channel_name: str, *, rt: bool, priority: int, cpu: int | None,
-                 interface: str, channel: str) -> None:
+    def __init__(self, setup: RunSetup, bus: Any, channel_name: str | list[str], *, rt: bool, priority: int,
+                 cpu: int | None, interface: str, channel: str) -> None:
+        """``bus`` and ``channel_name``: one each, or a list (several buses), as `run_sim` takes them."""
         super().__init__(name="canarm-sim", daemon=True)
         self.setup, self.bus, self.channel_name = setup, bus, channel_name
         self.rt, self.priority, self.cpu = rt, priority, cpu

@@ -4,7 +4,9 @@
 process), then runs `ControllerLoop` on wall-clock deadlines: at each deadline SYNC, wait for
 every TPDO1 (up to what is left of the period after the spin and a compute margin),
 `after_feedback` (control law, RPDO1 out), drain what else arrived, sleep-then-spin to the
-next deadline.
+next deadline.  Several buses (``bus.buses``): one `CanMaster` per bus (`MasterGroup`), a SYNC
+on every bus at the deadline, the wait is for every bus's TPDO1s (received as one through
+`BusSet`), then every bus's RPDO1s go out; the echo floor runs on the first bus.
 
 Ctrl-C and SIGTERM only set a flag; the loop sees it at the next cycle boundary and lets the
 controller shut the drives down (torque ramped to zero, Shutdown, NMT stop) before the
@@ -28,6 +30,7 @@ from protocol.frames import ECHO_REQUEST_ID, Function
 
 from . import floors as fl
 from .buses import LOOPBACK_INTERFACES, kind_table
+from .busset import BusSet
 from .matching import FeedbackMatcher
 from .scheduler import DeadlineScheduler, RealtimeSettings, default_cpus
 from .outputs import LoopOutputs
@@ -171,30 +174,37 @@ def run_control(
     opts: RealtimeOptions,
     stop: Callable[[], bool],
     peer: Peer | None = None,
-    channel_name: str | None = None,
+    channel_name: str | list[str] | None = None,
     adaptive: bool | None = None,
 ) -> ControlRun:
-    """Floors, then the real-time control loop until the controller has shut the drives down."""
+    """Floors, then the real-time control loop until the controller has shut the drives down.
+    ``bus`` and ``channel_name``: one each, or a list (one per bus of ``setup.bus_nodes``)."""
     s = setup.scenario
+    buses = bus if isinstance(bus, list) else [bus]
+    several = len(buses) > 1
+    names = channel_name if isinstance(channel_name, list) else [channel_name] * len(buses)
     period_ns = round(setup.period_s * 1e9)
     spin = spin_ns(s.timing)
     wait = feedback_wait_ns(period_ns, spin)
     nodes = list(s.bus.nodes)
     n = len(nodes)
     progress = opts.progress
-    loop = ControllerLoop(setup, bus, out_dir, adaptive=adaptive, channel_name=channel_name, progress=progress,
-                          label=opts.label)
+    loop = ControllerLoop(setup, buses if several else buses[0], out_dir, adaptive=adaptive,
+                          channel_name=names if several else names[0], progress=progress, label=opts.label)
+    masters = loop.master.masters if several else [loop.master]
     rec = ControlRecords()
     injected: list[dict] = []
     horizon = max(2, int(round(0.05 / setup.period_s)))  # 50 ms of cycles
     matcher = FeedbackMatcher(n, horizon, rec.sync_ns, rec.sync_epoch)
     run = ControlRun(loop.result, rec, matcher, period_ns, spin, wait)
     watch = loop.master.foreign
-    watch.loopback = s.bus.interface in LOOPBACK_INTERFACES
-    if watch.loopback and s.faults:
-        # The injector may change or drop a frame after the master sent it, so its loopback
-        # would not match: no second-master watch in that combination.
-        watch.enabled = False
+    loopback = s.bus.interface in LOOPBACK_INTERFACES
+    for m in masters:
+        m.foreign.loopback = loopback
+        if loopback and s.faults:
+            # The injector may change or drop a frame after the master sent it, so its loopback
+            # would not match: no second-master watch in that combination.
+            m.foreign.enabled = False
     ctrl_cpu, _ = opts.cpus()
     check_peer = peer.check if peer is not None else (lambda: None)
     rts = RealtimeSettings(enabled=opts.realtime_settings, priority=opts.priority, cpu=ctrl_cpu)
@@ -203,21 +213,27 @@ def run_control(
         run.settings = rts.as_list()
         floor_cycles = default_floor_cycles(setup.cycles) if opts.floor_cycles is None else opts.floor_cycles
         if floor_cycles > 0 and not stop():
-            _floors(run, bus, floor_cycles, opts, stop)
+            _floors(run, buses[0], floor_cycles, opts, stop)
         if not stop():
-            _drain(bus)
-            hil_bus = bus
+            for b in buses:
+                _drain(b)
+            injectors = []
             if s.faults:  # the controller's frames through the fault injector, on bus time
                 from ..run.faults import FaultInjector
 
-                hil_bus = loop.master.bus = FaultInjector(
-                    bus, s.faults, "controller", s.seed,
-                    lambda: (time.monotonic_ns() - run.t0_ns) / 1e9 if run.t0_ns else 0.0, injected)
+                for m, b in zip(masters, buses):
+                    m.bus = FaultInjector(b, s.faults, "controller", s.seed,
+                                          lambda: (time.monotonic_ns() - run.t0_ns) / 1e9 if run.t0_ns else 0.0,
+                                          injected)
+                    injectors.append(m.bus)
+            # Received straight from the buses: the injector changes what is sent, not what comes.
+            rx = BusSet(buses, "canarm-ctrl-rx")
             try:
-                _hil(run, loop, hil_bus, stop, check_peer, nodes)
+                _hil(run, loop, rx, stop, check_peer, nodes, [m.handle for m in masters])
             finally:
-                if hil_bus is not bus:
-                    hil_bus.shutdown()
+                rx.close()
+                for inj in injectors:
+                    inj.shutdown()
         elif run.interrupted is None:
             run.interrupted = stop_reason(stop)
             loop.fail("interrupted", f"interrupted ({run.interrupted}) before the control loop started")
@@ -274,16 +290,16 @@ def _floors(run: ControlRun, bus: Any, cycles: int, opts: RealtimeOptions, stop:
     bar.done()
 
 
-def _hil(run: ControlRun, loop: ControllerLoop, bus: Any, stop: Callable[[], bool], check_peer: Callable[[], None],
-         nodes: list[int]) -> None:
+def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], bool], check_peer: Callable[[], None],
+         nodes: list[int], handlers: list[Callable[[Any], None]]) -> None:
     """The loop proper.  Errors end it with a forced safe stop; a stop request hands it to
-    the controller's own shutdown (torque ramp, Shutdown, NMT stop)."""
+    the controller's own shutdown (torque ramp, Shutdown, NMT stop).  ``handlers``: each bus's
+    master's ``handle``, by the bus index `BusSet.recv` gives."""
     rec = run.records
     matcher = run.matcher
     period_ns, wait_ns = run.period_ns, run.wait_ns
     master = loop.master
-    handle = master.handle
-    recv = bus.recv
+    recv = rx.recv
     mono = time.monotonic_ns
     wall = time.time
     tpdo1_joint = {pf.cob_id(Function.TPDO1, nd): j for j, nd in enumerate(nodes)}
@@ -306,9 +322,11 @@ def _hil(run: ControlRun, loop: ControllerLoop, bus: Any, stop: Callable[[], boo
     out = LoopOutputs(loop, rec.update_ns)
     t_start = mono()
 
-    def take(msg: Any, c_now: int) -> None:
+    def take(got: tuple[int, Any], c_now: int) -> None:
         nonlocal bus_ts
         t_rx = mono()
+        i, msg = got
+        handle = handlers[i]
         cid = msg.arbitration_id
         if cid in master_ids:  # our own, looped back (udp_multicast), or a second master's
             msg.timestamp = (t_rx - t0) / 1e9
@@ -355,12 +373,12 @@ def _hil(run: ControlRun, loop: ControllerLoop, bus: Any, stop: Callable[[], boo
             # Wait for this cycle's feedback (every TPDO1), up to the wait limit.
             while not master.all_fresh:
                 left = limit - mono()
-                msg = recv(left / 1e9 if left > 0 else 0.0)
-                if msg is None:
+                got = recv(left / 1e9 if left > 0 else 0.0)
+                if got is None:
                     if mono() >= limit:
                         break
                     continue
-                take(msg, c)
+                take(got, c)
                 if master.all_fresh:
                     t_fb = mono()
             fresh = master.all_fresh
@@ -376,10 +394,10 @@ def _hil(run: ControlRun, loop: ControllerLoop, bus: Any, stop: Callable[[], boo
             out.flush()
             # Whatever else came (TPDO2, heartbeats, our own frames looped back) is handled now,
             # so that it is logged before the next SYNC.
-            msg = recv(0.0)
-            while msg is not None:
-                take(msg, c)
-                msg = recv(0.0)
+            got = recv(0.0)
+            while got is not None:
+                take(got, c)
+                got = recv(0.0)
             if c & 255 == 0:
                 check_peer()
     except NotPositiveDefiniteError as exc:
@@ -403,9 +421,9 @@ def _hil(run: ControlRun, loop: ControllerLoop, bus: Any, stop: Callable[[], boo
             left = end - mono()
             if left <= 0:
                 break
-            msg = recv(left / 1e9)
-            if msg is not None:
-                take(msg, c)
+            got = recv(left / 1e9)
+            if got is not None:
+                take(got, c)
         matcher.finish()
         out.close()
         if run.interrupted is not None:

@@ -2,7 +2,8 @@
 
 The drives run as a child process (``python -m canarm.cli sim``), or as a thread when the
 interface is ``virtual`` (virtual buses live inside one process), or elsewhere (``canarm
-control`` alone).  The drive side's JSON is merged into the report.
+control`` alone).  The drive side's JSON is merged into the report.  With ``bus.buses`` each
+side opens one bus per entry (its channel, on ``bus.interface``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 import msgspec
 
-from .buses import IN_PROCESS_INTERFACES, BusOpenError, check_interface, log_channel, open_bus, open_private_pair
+from .buses import IN_PROCESS_INTERFACES, BusOpenError, check_interface, log_channel, open_buses
 from .drives import SIM_JSON, SimProcess, SimThread
 from .loop import ControlRun, RealtimeOptions, Stopper, run_control
 from .report import build_realtime_report
@@ -58,32 +59,29 @@ def run_realtime(
     s = resolve_watchdogs(s, opts.strict)
     setup = build(s)
     b = s.bus
-    if len(setup.bus_channels) > 1:
-        raise BusOpenError(f"bus.buses: real time runs on one bus so far; {len(setup.bus_channels)} buses run in "
-                           "lockstep only (canarm run without --realtime)")
+    channels = setup.bus_channels
     interface = b.interface
-    check_interface(interface, b.channel)
+    for ch in channels:
+        check_interface(interface, ch)
     in_process = interface in IN_PROCESS_INTERFACES
     if in_process and not with_sim:
         raise BusOpenError(f"bus.interface {interface!r} lives inside one process: use canarm run --realtime, "
                            "which runs the drives as a thread")
     _ctrl_cpu, sim_cpu = opts.cpus()
-    name = log_channel(b.channel)
+    several = len(channels) > 1
+    names = [log_channel(ch) for ch in channels]
     peer: SimThread | SimProcess | None = None
-    sim_bus = None
     sim_report: dict[str, Any] | None = None
     own_flag = stop is None
     flag = StopFlag() if own_flag else stop
     with stop_on_signals(flag) if own_flag and in_main_thread() else contextlib.nullcontext():
         stop = Stopper(flag)
-        if in_process:
-            ctrl_bus, sim_bus = open_private_pair(b, "rt")
-        else:
-            ctrl_bus = open_bus(b)
+        ctrl_buses, sim_buses = open_buses(b, channels, "rt" if in_process else None)
         try:
             if in_process:
-                peer = SimThread(setup, sim_bus, name, rt=opts.realtime_settings, priority=opts.priority, cpu=sim_cpu,
-                                 interface=interface, channel=b.channel)
+                peer = SimThread(setup, sim_buses if several else sim_buses[0], names if several else names[0],
+                                 rt=opts.realtime_settings, priority=opts.priority, cpu=sim_cpu,
+                                 interface=interface, channel=",".join(channels))
                 peer.start()
                 peer.ready.wait(opts.ready_timeout_s)
                 peer.check()
@@ -93,17 +91,16 @@ def run_realtime(
                 peer = SimProcess(scenario_file, [], out_dir, rt=opts.realtime_settings, priority=opts.priority,
                                   cpu=sim_cpu)
                 peer.wait_ready(opts.ready_timeout_s, stop)
-            run = run_control(setup, ctrl_bus, out_dir, opts=opts, stop=stop, peer=peer, channel_name=name,
-                              adaptive=adaptive)
+            run = run_control(setup, ctrl_buses if several else ctrl_buses[0], out_dir, opts=opts, stop=stop,
+                              peer=peer, channel_name=names if several else names[0], adaptive=adaptive)
         finally:
             if peer is not None:
                 time.sleep(0.05)  # the drives handle the last frames before they are stopped
                 sim_report = peer.finish()
                 if isinstance(peer, SimThread) and sim_report is not None:
                     write_json(out_dir / SIM_JSON, sim_report)
-            ctrl_bus.shutdown()
-            if sim_bus is not None:
-                sim_bus.shutdown()
+            for bus in [*ctrl_buses, *sim_buses]:
+                bus.shutdown()
     if peer is not None and sim_report is None and run.result.status == "completed":
         run.result.status = "failed"
         run.result.error = "the drive simulator wrote no report"

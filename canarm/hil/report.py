@@ -28,7 +28,41 @@ PLOT_FILES = ("timing_period_error.png", "timing_rtt.png")
 
 
 def nominal_load_percent(b: Bus, t: Timing) -> float:
+    """The nominal cycle load of the one bus, or of the busiest of ``bus.buses``."""
+    if b.buses:
+        return max(load_for_cycle(len(x.nodes), t.rate_hz, b.tpdo2_every, x.bitrate or b.bitrate) for x in b.buses)
     return load_for_cycle(len(b.nodes), t.rate_hz, b.tpdo2_every, b.bitrate)
+
+
+def _bus_rtt_us(run: ControlRun, joints: list[int]) -> dict[str, Any]:
+    """Round trip SYNC → the last TPDO1 of these joints (one bus's), per answered cycle."""
+    n = run.matcher.n
+    cycles = len(run.records.sync_ns)
+    if not n or not cycles or not joints:
+        return stats_us([])
+    rtt = np.frombuffer(run.matcher.rtt_ns, dtype=np.int64)[: cycles * n].reshape(-1, n)[:, joints]
+    expect = np.frombuffer(run.records.expect, dtype=np.int8).astype(bool)[: rtt.shape[0]]
+    answered = expect & np.all(rtt >= 0, axis=1)
+    return stats_us(rtt[answered].max(axis=1) if answered.any() else np.empty(0, dtype=np.int64))
+
+
+def per_bus(run: ControlRun, s: Scenario, section: list[dict[str, Any]], sim: Mapping[str, Any] | None) -> None:
+    """Several buses: each bus's own real-time figures into its section of the report's bus
+    section: nominal load, round trip, and what the drives on it measured of its SYNCs."""
+    b = s.bus
+    first = 0
+    sim_buses = {x["channel"]: x for x in (sim or {}).get("buses", [])}
+    for x, spec in zip(section, b.buses):
+        joints = list(range(first, first + len(spec.nodes)))
+        first += len(spec.nodes)
+        nominal = load_for_cycle(len(spec.nodes), s.timing.rate_hz, b.tpdo2_every, spec.bitrate or b.bitrate)
+        x["nominal_load_percent"] = nominal
+        x["fits_bitrate"] = nominal <= 100.0
+        x["rtt_us"] = _bus_rtt_us(run, joints)
+        d = sim_buses.get(spec.channel)
+        if d is not None:
+            x["drive_side"] = {k: d[k] for k in ("syncs", "sync_jitter_us", "sync_gaps", "sync_counter_gaps",
+                                                 "frames_rx", "frames_tx_total")}
 
 
 def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
@@ -163,6 +197,8 @@ def build_realtime_report(run: ControlRun, s: Scenario, sim: Mapping[str, Any] |
     report = build_report(r)
     report["timing"] = timing_section(run, s.timing, sim, s.drive.watchdogs)
     report["bus"].update(bus_extra(run, s.bus, s.timing, sim))
+    if s.bus.buses and report["bus"].get("buses"):
+        per_bus(run, s, report["bus"]["buses"], sim)
     report["drive_side"] = dict(sim) if sim is not None else None
     d = s.drive
     shift = (sim.get("clock_origin_monotonic_ns", run.t0_ns) - run.t0_ns) / 1e9 if sim is not None else 0.0
@@ -202,11 +238,17 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         f"SYNC jitter seen by the drive (us): p50 {_f(sj['p50'], '.2f')}  p99 {_f(sj['p99'], '.2f')}  "
         f"max {_f(sj['max'])}",
         f"frames: late {b.get('late_frames', 0)}, lost {b.get('lost_frames', 0)}; nominal load "
-        f"{b.get('nominal_load_percent', 0):.1f} % of {b['bitrate'] / 1e6:g} Mbit/s "
-        f"({'fits' if b.get('fits_bitrate') else 'does NOT fit'} a real bus)",
+        + (f"{b.get('nominal_load_percent', 0):.1f} % of {b['bitrate'] / 1e6:g} Mbit/s " if "bitrate" in b else
+           f"{b.get('nominal_load_percent', 0):.1f} % on the busiest of {len(b.get('buses', []))} buses ")
+        + f"({'fits' if b.get('fits_bitrate') else 'does NOT fit'} a real bus)",
         f"real-time settings: controller: {settings_line(t['realtime_settings']['controller'] or [])}; "
         f"drive: {settings_line(t['realtime_settings']['drive'] or [])}",
     ]
+    for x in b.get("buses") or []:
+        xr = x.get("rtt_us") or {}
+        lines.append(f"bus {x['channel']} (nodes {x['nodes']}): {x.get('drive_side', {}).get('syncs', 'n/a')} SYNCs at "
+                     f"the drives, round trip p50 {_f(xr.get('p50'))}  p99 {_f(xr.get('p99'))}  max {_f(xr.get('max'))} us, "
+                     f"nominal load {x.get('nominal_load_percent', 0):.1f} %")
     if fl.get("echo_unavailable"):
         lines.append(f"echo floor: {fl['echo_unavailable']}")
     lines.append(_policy_line(report))
@@ -246,7 +288,9 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Status: **{report['status']}**" + (f" ({report['error']})" if report.get("error") else ""),
         "",
-        f"{s['bus']['interface']} `{s['bus']['channel']}`, {t['rate_hz']:g} Hz, spin {t['spin_us']:g} us, "
+        f"{s['bus']['interface']} "
+        + (", ".join(f"`{x['channel']}`" for x in s['bus']['buses']) if s['bus'].get('buses') else f"`{s['bus']['channel']}`")
+        + f", {t['rate_hz']:g} Hz, spin {t['spin_us']:g} us, "
         f"{t['cycles']} control cycles ({t['bus_cycles']} SYNCs, {t['bringup_cycles']} for bring-up), "
         f"{t['hil_wall_s']:.2f} s of loop.",
         "",
@@ -286,10 +330,7 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "## Bus",
         "",
-        f"- traffic actually sent: {b['frames_total']} frames, {b['load_percent']:.1f} % of "
-        f"{b['bitrate'] / 1e6:g} Mbit/s (worst-case stuffing, kernel frame lengths)",
-        f"- nominal cycle load: {b.get('nominal_load_percent', 0):.1f} %: "
-        f"{'fits' if b.get('fits_bitrate') else 'does NOT fit'} a real bus at this bitrate",
+        *_bus_lines(b),
         "",
         "## Real-time settings",
         "",
@@ -315,6 +356,28 @@ def markdown(report: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _bus_lines(b: dict[str, Any]) -> list[str]:
+    """report.md's bus section: the one bus, or a table with a row per bus."""
+    if not b.get("buses"):
+        return [f"- traffic actually sent: {b['frames_total']} frames, {b['load_percent']:.1f} % of "
+                f"{b['bitrate'] / 1e6:g} Mbit/s (worst-case stuffing, kernel frame lengths)",
+                f"- nominal cycle load: {b.get('nominal_load_percent', 0):.1f} %: "
+                f"{'fits' if b.get('fits_bitrate') else 'does NOT fit'} a real bus at this bitrate"]
+    lines = ["| bus | nodes | frames | load % (sent) | nominal load % | round trip p50 / p99 / max (us) | "
+             "SYNCs at the drives | SYNC jitter p99 at the drives (us) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for x in b["buses"]:
+        r = x.get("rtt_us") or {}
+        d = x.get("drive_side") or {}
+        j = (d.get("sync_jitter_us") or {}).get("p99")
+        lines.append(f"| {x['channel']} | {x['nodes']} | {x['frames_total']} | {x['load_percent']:.1f} | "
+                     f"{x.get('nominal_load_percent', 0):.1f} | {_f(r.get('p50'))} / {_f(r.get('p99'))} / "
+                     f"{_f(r.get('max'))} | {d.get('syncs', 'n/a')} | {_f(j, '.2f')} |")
+    lines += ["", f"- {b['frames_total']} frames on all buses (worst-case stuffing, kernel frame lengths); every "
+              f"bus {'fits' if b.get('fits_bitrate') else 'does NOT fit'} a real bus at its bitrate"]
+    return lines
 
 
 def _hist(ax: Any, samples: list[tuple[str, np.ndarray]], xlabel: str) -> None:

@@ -30,21 +30,27 @@ MAX_LONG = 5000
 class Arrivals:
     """Arrival times (seconds on the drive's clock) of the frames a drive's watchdogs follow."""
 
-    def __init__(self, n_nodes: int) -> None:
-        self.sync = array("d")
+    def __init__(self, n_nodes: int, n_buses: int = 1) -> None:
+        self.syncs = [array("d") for _ in range(n_buses)]  # each bus's SYNCs (several buses)
+        self.sync = self.syncs[0]
         self.rpdo = [array("d") for _ in range(n_nodes)]
         self.echo = array("d")
 
     def summary(self, nodes: Sequence[int], period_s: float, sync_timeout_periods: float, rpdo_timeout_s: float,
-                basis: str) -> dict[str, Any]:
+                basis: str, channels: Sequence[str] | None = None) -> dict[str, Any]:
+        """``channels``: several buses, by name: ``sync_buses`` has each bus's SYNC gaps (the
+        drives of each bus follow their own bus's SYNC), ``sync`` is the first bus's."""
         cut = long_cut_s(period_s, sync_timeout_periods, rpdo_timeout_s)
-        return {
+        out = {
             "basis": basis,
             "period_ms": period_s * 1e3,
             "sync": gap_summary(self.sync, period_s, cut),
             "rpdo": {str(n): gap_summary(a, period_s, cut) for n, a in zip(nodes, self.rpdo)},
             "echo": gap_summary(self.echo, period_s, cut),
         }
+        if channels is not None and len(self.syncs) > 1:
+            out["sync_buses"] = {ch: gap_summary(a, period_s, cut) for ch, a in zip(channels, self.syncs)}
+        return out
 
 
 def long_cut_s(period_s: float, sync_timeout_periods: float, rpdo_timeout_s: float) -> float:
@@ -160,7 +166,7 @@ def run_verdict(rate_hz: float, gaps: Mapping[str, Any] | None, sync_timeout_per
                 "fit": None, "findings": [], "fit_at_hz": None, "largest_stall_ms": None,
                 "line": f"host verdict at {rate_hz:g} Hz: unknown — the drive side's gaps are not in this run "
                         "(with canarm control alone they are under gaps in canarm sim's JSON)"}
-    sync = [gaps["sync"]]
+    sync = list(gaps["sync_buses"].values()) if gaps.get("sync_buses") else [gaps["sync"]]  # every bus's SYNC
     rpdo = list(gaps["rpdo"].values())
     return host_verdict(rate_hz, sync, rpdo, sync_timeout_periods, rpdo_timeout_s,
                         source="the drive side's SYNC and RPDO1 gaps", basis=gaps.get("basis"),
