@@ -7,6 +7,7 @@ import ipaddress
 import itertools
 import re
 import socket
+import sys
 from typing import Any
 
 from protocol import frames as pf
@@ -66,7 +67,7 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
     if interface not in _NO_BITRATE:
         kwargs.setdefault("bitrate", bus_cfg.bitrate)
     try:
-        return can.Bus(interface=interface, channel=channel, **kwargs)
+        bus = can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError, ImportError, ValueError, TypeError, RuntimeError) as exc:
         reason = _reason(exc)
         if interface == "socketcan" and not socketcan_available():
@@ -74,6 +75,36 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
         if "msgpack" in reason:
             reason += "; install it with pip install 'canarm[udp]'"
         raise BusOpenError(f"bus.interface {interface!r}, channel {channel!r}: cannot open the bus: {reason}") from None
+    if interface == "udp_multicast":
+        try:
+            own_group_only(bus, channel)
+        except OSError as exc:
+            bus.shutdown()
+            raise BusOpenError(f"bus.interface 'udp_multicast', channel {channel!r}: cannot keep the bus to its own "
+                               f"group: {exc}") from None
+    return bus
+
+
+#: Linux's IP_MULTICAST_ALL and IPV6_MULTICAST_ALL (include/uapi/linux/in.h, in6.h): not in
+#: Python's socket module.
+_MULTICAST_ALL = {socket.AF_INET: (socket.IPPROTO_IP, 49), socket.AF_INET6: (socket.IPPROTO_IPV6, 29)}
+
+
+def own_group_only(bus: Any, group: str) -> None:
+    """A udp_multicast bus hears its own group only.  python-can binds every such socket to
+    the port on all addresses, and Linux then delivers to it the datagrams of every group any
+    socket of the machine joined on that port (IP_MULTICAST_ALL, on by default): several buses,
+    one group each, would hear each other.  The option is set through a duplicate of the bus's
+    descriptor (`fileno`, python-can's public API), which shares the socket."""
+    if not sys.platform.startswith("linux"):
+        return
+    family = socket.AF_INET6 if ipaddress.ip_address(group).version == 6 else socket.AF_INET
+    level, option = _MULTICAST_ALL[family]
+    dup = socket.fromfd(bus.fileno(), family, socket.SOCK_DGRAM)
+    try:
+        dup.setsockopt(level, option, 0)
+    finally:
+        dup.close()
 
 
 _private_ids = itertools.count()
