@@ -70,11 +70,13 @@ def test_run_ur5_payload_short(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.parametrize("argv", [
-    ["run", "ur5-payload", "--realtime", "--set", "output.compare_baseline=false", "--duration", "1"],
     ["sim", "ur5-payload", "--set", "bus.interface=udp_multicast"],
     ["control", "ur5-payload", "--set", "bus.interface=udp_multicast", "--set", "output.compare_baseline=false"],
 ])
-def test_several_buses_in_real_time_are_refused_with_one_line(argv, tmp_path: Path, capsys) -> None:
+def test_several_buses_on_udp_need_a_group_per_bus_with_one_line(argv, tmp_path: Path, capsys) -> None:
+    """Real time runs bus.buses (tests/test_realtime_buses.py); ur5-payload's channels can0..can2
+    are no multicast groups, which the first bus's key says in one line."""
     assert main([*argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("canarm: error: bus.buses: real time runs on one bus so far") and err.count("\n") == 1
+    assert err.startswith("canarm: error: bus.buses[0].channel: udp_multicast needs a multicast group") \
+        and err.count("\n") == 1, err

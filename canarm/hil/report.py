@@ -56,6 +56,8 @@ def per_bus(run: ControlRun, s: Scenario, section: list[dict[str, Any]], sim: Ma
         joints = list(range(first, first + len(spec.nodes)))
         first += len(spec.nodes)
         nominal = load_for_cycle(len(spec.nodes), s.timing.rate_hz, b.tpdo2_every, spec.bitrate or b.bitrate)
+        if x["channel"] != spec.channel:  # bus.log's name for it (candump-safe), e.g. 239-74-163-2
+            x["bus_log_name"], x["channel"] = x["channel"], spec.channel
         x["nominal_load_percent"] = nominal
         x["fits_bitrate"] = nominal <= 100.0
         x["rtt_us"] = _bus_rtt_us(run, joints)
