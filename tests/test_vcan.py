@@ -1,9 +1,10 @@
-"""The vcan tier: canarm over a real Linux SocketCAN interface (vcan0).
+"""The vcan tier: canarm over real Linux SocketCAN interfaces (vcan0; vcan1 and vcan2 for a run
+on two buses).
 
-These tests need a kernel with SocketCAN and an interface ``vcan0`` that is up.  The project's
-machines have no SocketCAN, so ``scripts/vcan-vm`` boots a small VM that has it, creates vcan0,
-captures all its traffic with ``candump -L`` (the capture's path is in ``CANARM_CANDUMP``) and
-runs this file there.  Anywhere else the tests are skipped with the reason; with
+These tests need a kernel with SocketCAN and interfaces ``vcan0`` (``vcan1``, ``vcan2``) that
+are up.  The project's machines have no SocketCAN, so ``scripts/vcan-vm`` boots a small VM that
+has it, creates them, captures all their traffic with ``candump -L`` (the capture's path is in
+``CANARM_CANDUMP``) and runs this file there.  Anywhere else the tests are skipped with the reason; with
 ``CANARM_VCAN_REQUIRED=1`` (set by scripts/vcan-vm) they fail instead, so a VM whose vcan0 is
 missing cannot pass by skipping.
 
@@ -57,6 +58,9 @@ HIL_DURATION_S = 3.0
 # error below 3x lockstep + 60 mrad (0.11 / 0.23 rad).
 HIL_RMS_FACTOR, HIL_RMS_MARGIN_RAD = 2.0, 7e-3
 HIL_MAX_FACTOR, HIL_MAX_MARGIN_RAD = 3.0, 60e-3
+# The same run on two buses (bus.buses): node 1 on vcan1, node 2 on vcan2, the same bounds.
+HIL_BUSES_SCENARIO = ROOT / "tests" / "vm" / "vcan-hil-buses.yaml"
+BUS_CHANNELS = ("vcan1", "vcan2")
 
 
 def _load_decoder():
@@ -95,14 +99,23 @@ def vcan_problem(channel: str = CHANNEL) -> str | None:
     return None
 
 
-@pytest.fixture(scope="module")
-def vcan0() -> str:
-    problem = vcan_problem()
+def _need(channel: str) -> str:
+    problem = vcan_problem(channel)
     if problem is not None:
         if os.environ.get("CANARM_VCAN_REQUIRED") == "1":
             pytest.fail(f"CANARM_VCAN_REQUIRED=1 but {problem}", pytrace=False)
         pytest.skip(problem)
-    return CHANNEL
+    return channel
+
+
+@pytest.fixture(scope="module")
+def vcan0() -> str:
+    return _need(CHANNEL)
+
+
+@pytest.fixture(scope="module")
+def vcan_buses() -> tuple[str, ...]:
+    return tuple(_need(ch) for ch in BUS_CHANNELS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -160,30 +173,39 @@ def _wait_quiet(path: Path, quiet_s: float = 1.0, limit_s: float = 30.0) -> None
         time.sleep(0.1)
 
 
-def _frames_between(path: Path, t0: float, t1: float) -> list[str]:
+def _frames_between(path: Path, t0: float, t1: float, ifaces: set[str] | None = None) -> list[str]:
     """The capture's lines with a timestamp in [t0, t1] (the guest's wall clock, which is
-    candump's -L timestamp)."""
+    candump's -L timestamp), on ``ifaces`` (default: any interface)."""
     out = []
     for line in path.read_text().splitlines():
         m = _LINE.match(line)
         if m is None:
             out.append(line)  # not a frame line: kept, so the decode check reports it
-        elif t0 <= float(m["ts"]) <= t1:
+        elif t0 <= float(m["ts"]) <= t1 and (ifaces is None or m["iface"] in ifaces):
             out.append(line)
     return out
 
 
-@pytest.fixture
-def hil_out(tmp_path: Path) -> Path:
-    """The run's output directory: in the VM's shared output directory when there is one, so
+def _artifacts(tmp_path: Path, name: str) -> Path:
+    """A run's output directory: in the VM's shared output directory when there is one, so
     it survives the VM for a look after a failure."""
     base = os.environ.get("CANARM_VCAN_ARTIFACTS")
-    out = Path(base) / "hil-run" if base else tmp_path / "hil-run"
+    out = Path(base) / name if base else tmp_path / name
     if out.exists():
         for f in out.iterdir():
             if f.is_file():
                 f.unlink()
     return out
+
+
+@pytest.fixture
+def hil_out(tmp_path: Path) -> Path:
+    return _artifacts(tmp_path, "hil-run")
+
+
+@pytest.fixture
+def hil_buses_out(tmp_path: Path) -> Path:
+    return _artifacts(tmp_path, "hil-buses-run")
 
 
 def _frame(line: str) -> tuple[float, int, bytes]:
@@ -207,10 +229,10 @@ def _changes(seq: list[PowerState]) -> list[PowerState]:
     return [x for i, x in enumerate(seq) if i == 0 or seq[i - 1] is not x]
 
 
-def _lockstep_reference(settings: list[str], out: Path) -> dict:
+def _lockstep_reference(settings: list[str], out: Path, scenario: Path = HIL_SCENARIO) -> dict:
     """The same scenario and seed in lockstep (no wall clock): the tracking reference."""
     proc = subprocess.run(
-        [sys.executable, "-m", "canarm.cli", "run", str(HIL_SCENARIO), "--duration", f"{HIL_DURATION_S:g}", "--out", str(out),
+        [sys.executable, "-m", "canarm.cli", "run", str(scenario), "--duration", f"{HIL_DURATION_S:g}", "--out", str(out),
          "--quiet", "--no-plots", *[a for kv in settings for a in ("--set", kv)]],
         check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f"lockstep reference exited {proc.returncode}: {proc.stderr[-2000:]}"
@@ -219,37 +241,7 @@ def _lockstep_reference(settings: list[str], out: Path) -> dict:
     return report
 
 
-def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> None:
-    """canarm run --realtime over vcan0: the controller here, the drives in a child process
-    (canarm sim), every frame through the kernel's SocketCAN; candump sees the wire."""
-    capture = _capture_path()
-    if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
-        pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
-    settings = os.environ.get("CANARM_VCAN_HIL_SET", "").split()
-    # a longer wait for the drive process to start: it needs 30-60 s under emulation
-    cmd = [sys.executable, "-m", "canarm.cli", "run", str(HIL_SCENARIO), "--realtime",
-           "--ready-timeout", os.environ.get("CANARM_READY_TIMEOUT_S", "300"),
-           "--interface", "socketcan", "--channel", vcan0,
-           "--duration", f"{HIL_DURATION_S:g}", "--out", str(hil_out), "--quiet", "--no-plots"]
-    for kv in settings:
-        cmd += ["--set", kv]
-    t0 = time.time()
-    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
-    if hil_out.is_dir():
-        (hil_out / "stdout.txt").write_text(proc.stdout)
-        (hil_out / "stderr.txt").write_text(proc.stderr)
-    assert proc.returncode == 0, (
-        f"{' '.join(cmd)} exited {proc.returncode}\n--- stdout\n{proc.stdout[-3000:]}\n--- stderr\n{proc.stderr[-3000:]}")
-    print(proc.stdout)  # the run's summary, shown with -s or on failure
-
-    report = json.loads((hil_out / "report.json").read_text())
-    assert report["status"] == "completed", (report["status"], report.get("error"))
-    assert report["timing"]["mode"] == "realtime"
-    assert report["bus"]["lost_frames"] == 0, report["bus"]
-    assert report["drives"]["nodes"] == list(NODES)
-
-    # tracking, against the lockstep reference of the same scenario (see HIL_RMS_FACTOR)
-    ref = _lockstep_reference(settings, hil_out.parent / "hil-lockstep")
+def _check_tracking(report: dict, ref: dict) -> None:
     tr, rtr = report["tracking"], ref["tracking"]
     assert tr["tail_s"] == rtr["tail_s"] == 1
     rms, worst = tr["rms_error_rad"], tr["max_abs_error_rad"]
@@ -259,6 +251,42 @@ def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> N
         max_bound = HIL_MAX_FACTOR * rtr["max_abs_error_rad"][j] + HIL_MAX_MARGIN_RAD
         assert rms[j] < rms_bound, f"e{j + 1}: RMS over the last 1 s {rms[j]:.5f} rad, bound {rms_bound:.5f} (lockstep {rtr['rms_error_rad'][j]:.5f})"
         assert worst[j] < max_bound, f"e{j + 1}: max |error| {worst[j]:.5f} rad, bound {max_bound:.5f} (lockstep {rtr['max_abs_error_rad'][j]:.5f})"
+
+
+def _run_hil(args: list[str], out: Path) -> tuple[list[str], dict]:
+    settings = os.environ.get("CANARM_VCAN_HIL_SET", "").split()
+    # a longer wait for the drive process to start: it needs 30-60 s under emulation
+    cmd = [sys.executable, "-m", "canarm.cli", "run", *args, "--realtime",
+           "--ready-timeout", os.environ.get("CANARM_READY_TIMEOUT_S", "300"),
+           "--duration", f"{HIL_DURATION_S:g}", "--out", str(out), "--quiet", "--no-plots"]
+    for kv in settings:
+        cmd += ["--set", kv]
+    proc = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    if out.is_dir():
+        (out / "stdout.txt").write_text(proc.stdout)
+        (out / "stderr.txt").write_text(proc.stderr)
+    assert proc.returncode == 0, (
+        f"{' '.join(cmd)} exited {proc.returncode}\n--- stdout\n{proc.stdout[-3000:]}\n--- stderr\n{proc.stderr[-3000:]}")
+    print(proc.stdout)  # the run's summary, shown with -s or on failure
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "completed", (report["status"], report.get("error"))
+    assert report["timing"]["mode"] == "realtime"
+    assert report["bus"]["lost_frames"] == 0, report["bus"]
+    assert report["drives"]["nodes"] == list(NODES)
+    return settings, report
+
+
+def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> None:
+    """canarm run --realtime over vcan0: the controller here, the drives in a child process
+    (canarm sim), every frame through the kernel's SocketCAN; candump sees the wire."""
+    capture = _capture_path()
+    if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+        pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
+    t0 = time.time()
+    settings, report = _run_hil([str(HIL_SCENARIO), "--interface", "socketcan", "--channel", vcan0], hil_out)
+
+    # tracking, against the lockstep reference of the same scenario (see HIL_RMS_FACTOR)
+    _check_tracking(report, _lockstep_reference(settings, hil_out.parent / "hil-lockstep"))
 
     # the controller's own log of the frames (bus.log) decodes completely with the DBC
     decoder = _load_decoder()
@@ -284,7 +312,7 @@ def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> N
     if capture is None:
         pytest.skip("CANARM_CANDUMP is not set (scripts/vcan-vm sets it): the wire capture was not checked")
     _wait_quiet(capture)
-    lines = _frames_between(capture, t0, time.time())
+    lines = _frames_between(capture, t0, time.time(), {vcan0})
     assert lines, f"candump captured no frame of the run in {capture} after {t0}"
     # the floor probe's echo frames are a measurement, not the protocol, and not in the DBC
     echo_ids = decoder.echo_ids()
@@ -318,3 +346,71 @@ def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> N
     # and on the wire, too, the drives were in Operation enabled
     for n, seq in _power_states(proto).items():
         assert PowerState.OPERATION_ENABLED in [st for _, st in seq], f"node {n}: {[st.value for _, st in seq][:10]}"
+
+
+# --------------------------------------------------------------------------------------------
+# (c) the same HIL on two buses (bus.buses): node 1 on vcan1, node 2 on vcan2
+# --------------------------------------------------------------------------------------------
+
+
+def test_realtime_hil_on_two_socketcan_buses(vcan_buses: tuple[str, ...], hil_buses_out: Path) -> None:
+    """canarm run --realtime with bus.buses over vcan1 and vcan2 (--channel vcan1,vcan2): each
+    bus carries its own SYNC, its drive's feedback and command, and nothing of the other's;
+    candump sees on each interface exactly what bus.log lists under its name."""
+    capture = _capture_path()
+    if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+        pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
+    t0 = time.time()
+    settings, report = _run_hil([str(HIL_BUSES_SCENARIO), "--interface", "socketcan",
+                                 "--channel", ",".join(vcan_buses)], hil_buses_out)
+    buses = report["bus"]["buses"]
+    assert [x["channel"] for x in buses] == list(vcan_buses) and [x["nodes"] for x in buses] == [[1], [2]]
+    cycles = report["timing"]["bus_cycles"]
+    for x in buses:
+        assert x["frames"]["SYNC"] == cycles and x["drive_side"]["syncs"] == cycles, x
+    _check_tracking(report, _lockstep_reference(settings, hil_buses_out.parent / "hil-buses-lockstep",
+                                                HIL_BUSES_SCENARIO))
+
+    decoder = _load_decoder()
+    home = {1: vcan_buses[0], 2: vcan_buses[1]}  # each node's bus
+
+    def by_bus(lines: list[str]) -> Counter:
+        """(interface, message name) counts, heartbeats left out; every node's frames on its own bus."""
+        out: Counter = Counter()
+        for line, name in decoder.decode(lines, DBC):
+            assert name is not None, f"does not decode with {DBC.name}: {line}"
+            iface = _LINE.match(line)["iface"]
+            m = re.search(r"_node(\d+)$", name)
+            if m:
+                assert iface == home[int(m.group(1))], f"node {m.group(1)}'s frame on {iface}: {line}"
+            if not name.startswith("HEARTBEAT"):
+                out[iface, name] += 1
+        return out
+
+    log = [line for line in (hil_buses_out / "bus.log").read_text().splitlines() if line.strip()]
+    log_counts = by_bus(log)
+    for iface in vcan_buses:
+        assert log_counts[iface, "SYNC"] == cycles, dict(log_counts)
+    if capture is None:
+        pytest.skip("CANARM_CANDUMP is not set (scripts/vcan-vm sets it): the wire capture was not checked")
+    _wait_quiet(capture)
+    t1 = time.time()
+    assert not [x for x in _frames_between(capture, t0, t1, {CHANNEL}) if _LINE.match(x)], \
+        f"frames on {CHANNEL} during the run on {vcan_buses}"
+    lines = _frames_between(capture, t0, t1, set(vcan_buses))
+    echo_ids = decoder.echo_ids()
+    proto = [line for line in lines if not (_LINE.match(line) and int(_LINE.match(line)["id"], 16) in echo_ids)]
+    assert proto, f"candump captured no frame of the run on {vcan_buses} in {capture}"
+    assert by_bus(proto) == log_counts
+
+    # on each bus, one TPDO1 for every SYNC while its drive is NMT operational
+    for n, iface in home.items():
+        mine = [line for line in proto if _LINE.match(line)["iface"] == iface]
+        decoded = decoder.decode(mine, DBC)
+        nmt = [(i, frames.decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
+        starts = [i for i, m in nmt if m.command is frames.NmtCommand.START]
+        stops = [i for i, m in nmt if m.command is frames.NmtCommand.STOP]
+        assert starts and stops and starts[0] < stops[-1], f"{iface}: NMT frames {nmt}"
+        span = Counter(name for _, name in decoded[starts[0]:stops[-1] + 1])
+        assert span["SYNC"] > 0 and span["SYNC"] - 1 <= span[f"TPDO1_node{n}"] <= span["SYNC"], (iface, dict(span))
+        assert span[f"RPDO1_node{n}"] > 0, (iface, dict(span))

@@ -3,7 +3,8 @@
     python tests/vm/decode_capture.py CAPTURE [--dbc protocol/canarm.dbc] [--out DECODED]
 
 Runs ``python -m cantools decode --single-line DBC < CAPTURE``, writes its output to DECODED
-(default CAPTURE with the suffix ``.decoded``), prints one line per message name with its
+(default CAPTURE with the suffix ``.decoded``), prints for each interface of the capture
+(candump -L names it in every line: vcan0, vcan1, ...) one line per message name with its
 count, and exits 1 if the capture is empty or any line did not decode (an unknown frame id,
 a wrong length, or a line that is not a frame), listing the first few.  The echo frames of
 canarm's real-time floor probe (protocol.frames.ECHO_REQUEST_ID / ECHO_REPLY_ID) are a
@@ -45,7 +46,7 @@ def decode(lines: list[str], dbc: Path, python: str = sys.executable) -> list[tu
     return result
 
 
-_FRAME_ID = re.compile(r"^\(\d+\.\d+\) \S+ (?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#")
+_FRAME_ID = re.compile(r"^\(\d+\.\d+\) (?P<iface>\S+) (?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#")
 
 
 def echo_ids() -> set[int]:
@@ -64,6 +65,12 @@ def echo_ids() -> set[int]:
 def frame_id(line: str) -> int | None:
     m = _FRAME_ID.match(line)
     return int(m["id"], 16) if m else None
+
+
+def interface(line: str) -> str | None:
+    """The interface column of a candump -L line (None: not a frame line)."""
+    m = _FRAME_ID.match(line)
+    return m["iface"] if m else None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,11 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     decoded = decode(lines, args.dbc)
     out = args.out or args.capture.with_suffix(".decoded")
     out.write_text("".join(line + "\n" for line, _ in decoded))
-    names = Counter(name for _, name in decoded if name)
     bad = [line for line, name in decoded if name is None]
     print(f"capture: {len(lines)} frames, {len(lines) - len(bad)} decoded with {args.dbc.name} ({out})")
-    for name, n in sorted(names.items()):
-        print(f"  {name:<18} {n}")
+    by_iface: dict[str, Counter] = {}
+    for line, (_, name) in zip(lines, decoded):
+        by_iface.setdefault(interface(line) or "?", Counter())[name or "(not decoded)"] += 1
+    for iface, names in sorted(by_iface.items()):
+        print(f"  {iface}: {sum(names.values())} frames")
+        for name, n in sorted(names.items()):
+            print(f"    {name:<18} {n}")
     if ignored:
         ids = ", ".join(f"0x{i:03X}" for i in sorted({frame_id(line) for line in ignored}))
         print(f"  (and {len(ignored)} frames with ids {ids}, canarm's echo probe, not the protocol)")
