@@ -83,10 +83,15 @@ def test_two_buses_on_virtual_in_real_time(tmp_path: Path, capsys: pytest.Captur
 def test_three_buses_of_ur5_payload_on_virtual_in_real_time(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     pytest.importorskip("pinocchio")
     out = tmp_path / "ur5"
+    # the payload is picked up within the run (the scenario's t = 10 s is beyond it): the drive
+    # side's report carries the event's value as plain JSON
+    pick_up = "plant.events=[{t_s: 0.3, parameter: payload, value: {mass_kg: 1.5, com_m: [0, 0, 0.05]}}]"
     rc = main(["run", "ur5-payload", "--realtime", "--duration", "1", "--out", str(out), "--floor-cycles", "200",
-               "--quiet", "--no-plots", "--set", "output.compare_baseline=false", *TOLERANT])
+               "--quiet", "--no-plots", "--set", "output.compare_baseline=false", "--set", pick_up, *TOLERANT])
     assert rc == 0, capsys.readouterr().err
-    _check_buses(out, ["can0", "can1", "can2"], [[1, 2], [3, 4], [5, 6]])
+    r = _check_buses(out, ["can0", "can1", "can2"], [[1, 2], [3, 4], [5, 6]])
+    assert [e["value"]["mass_kg"] for e in r["plant_events"]] == [1.5]
+    assert json.loads((out / "sim.json").read_text())["plant_events"][0]["value"]["com_m"] == [0, 0, 0.05]
 
 
 @needs_netns

@@ -50,6 +50,7 @@ from .verdict import Arrivals
 from ..run.records import RunError
 from ..run.report import write_json
 from ..run.setup import RunSetup
+from ..scenario.schema import to_plain
 
 SIM_JSON = "sim.json"
 SIM_REPORT_VERSION = 1
@@ -300,7 +301,8 @@ def _sim_report(setup: RunSetup, sim: Any, sync_ns: array, counters: array, peri
         "rx_errors": getattr(sim, "rx_errors", 0),
         "drive_states": [st.value for st in sim.states],
         "torque_at_stop_Nm": [float(getattr(dr, "active_torque_Nm", 0.0)) for dr in drives],
-        "plant_events": list(getattr(sim, "applied_events", [])),
+        # a payload event's value is a struct: plain JSON (as the lockstep report has it)
+        "plant_events": [{**e, "value": to_plain(e["value"])} for e in getattr(sim, "applied_events", [])],
         "events": list(getattr(sim, "events", [])) + [
             {**e, "t_s": e["t_s"] + (first_sync_s or 0.0)} for e in injected_events],
         "realtime_settings": settings,

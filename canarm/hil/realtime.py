@@ -94,13 +94,15 @@ def run_realtime(
             run = run_control(setup, ctrl_buses if several else ctrl_buses[0], out_dir, opts=opts, stop=stop,
                               peer=peer, channel_name=names if several else names[0], adaptive=adaptive)
         finally:
-            if peer is not None:
-                time.sleep(0.05)  # the drives handle the last frames before they are stopped
-                sim_report = peer.finish()
-                if isinstance(peer, SimThread) and sim_report is not None:
-                    write_json(out_dir / SIM_JSON, sim_report)
-            for bus in [*ctrl_buses, *sim_buses]:
-                bus.shutdown()
+            try:
+                if peer is not None:
+                    time.sleep(0.05)  # the drives handle the last frames before they are stopped
+                    sim_report = peer.finish()
+                    if isinstance(peer, SimThread) and sim_report is not None:
+                        write_json(out_dir / SIM_JSON, sim_report)
+            finally:
+                for bus in [*ctrl_buses, *sim_buses]:
+                    bus.shutdown()
     if peer is not None and sim_report is None and run.result.status == "completed":
         run.result.status = "failed"
         run.result.error = "the drive simulator wrote no report"
