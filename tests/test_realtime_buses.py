@@ -110,6 +110,24 @@ def test_two_buses_on_udp_multicast_in_a_private_namespace(tmp_path: Path) -> No
     assert [x["channel"] for x in sim["buses"]] == GROUPS
 
 
+def test_fault_injection_on_two_buses_in_real_time(tmp_path: Path) -> None:
+    """The faults of tests/test_realtime.py on two buses: each frame is dropped on its own bus
+    (node 1's TPDO1 on can0 by the drive side, node 2's RPDO1 on can1 by the controller)."""
+    out = tmp_path / "rt-faults"
+    faults = ("faults=[{kind: drop, frames: [TPDO1], nodes: [1], t_start_s: 0.3, count: 2}, "
+              "{kind: drop, frames: [RPDO1], nodes: [2], t_start_s: 0.3, count: 2}]")
+    rc = main(["run", "--realtime", "--duration", "1.0", "--out", str(out), "--floor-cycles", "0", "--quiet",
+               "--no-plots", *TWO_BUSES, *TOLERANT, "--set", faults])
+    r = json.loads((out / "report.json").read_text())
+    assert rc == 0 and r["status"] == "completed", r["error"]
+    drops = [e for e in r["events"] if e["source"] == "injector" and e["kind"] == "drop"]
+    assert sorted(e["detail"][:5] for e in drops) == ["RPDO1", "RPDO1", "TPDO1", "TPDO1"]
+    assert any(e["kind"] == "feedback_missing" and e["node"] == 1 for e in r["events"])
+    can0, can1 = r["bus"]["buses"]
+    assert can0["drive_side"]["frames_rx"]["RPDO1"] == can0["frames"]["RPDO1"]  # nothing dropped on can0's RPDO1
+    assert can1["drive_side"]["frames_rx"]["RPDO1"] == can1["frames"]["RPDO1"] - 2  # sent (logged), then dropped
+
+
 # ---------------------------------------------------------------------------- user errors
 def _one_line_exit_2(capsys: pytest.CaptureFixture, argv: list[str], *needles: str) -> None:
     assert main(argv) == 2
