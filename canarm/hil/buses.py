@@ -7,6 +7,7 @@ import ipaddress
 import itertools
 import re
 import socket
+import sys
 from typing import Any
 
 from protocol import frames as pf
@@ -61,12 +62,12 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
 
     interface = bus_cfg.interface
     channel = bus_cfg.channel if channel is None else channel
-    check_interface(interface, bus_cfg.channel)
+    check_interface(interface, channel)
     kwargs = dict(bus_cfg.options)
     if interface not in _NO_BITRATE:
         kwargs.setdefault("bitrate", bus_cfg.bitrate)
     try:
-        return can.Bus(interface=interface, channel=channel, **kwargs)
+        bus = can.Bus(interface=interface, channel=channel, **kwargs)
     except (can.CanError, OSError, ImportError, ValueError, TypeError, RuntimeError) as exc:
         reason = _reason(exc)
         if interface == "socketcan" and not socketcan_available():
@@ -74,22 +75,74 @@ def open_bus(bus_cfg: Bus, channel: str | None = None) -> Any:
         if "msgpack" in reason:
             reason += "; install it with pip install 'canarm[udp]'"
         raise BusOpenError(f"bus.interface {interface!r}, channel {channel!r}: cannot open the bus: {reason}") from None
+    if interface == "udp_multicast":
+        try:
+            own_group_only(bus, channel)
+        except OSError as exc:
+            bus.shutdown()
+            raise BusOpenError(f"bus.interface 'udp_multicast', channel {channel!r}: cannot keep the bus to its own "
+                               f"group: {exc}") from None
+    return bus
+
+
+#: Linux's IP_MULTICAST_ALL and IPV6_MULTICAST_ALL (include/uapi/linux/in.h, in6.h): not in
+#: Python's socket module.
+_MULTICAST_ALL = {socket.AF_INET: (socket.IPPROTO_IP, 49), socket.AF_INET6: (socket.IPPROTO_IPV6, 29)}
+
+
+def own_group_only(bus: Any, group: str) -> None:
+    """A udp_multicast bus hears its own group only.  python-can binds every such socket to
+    the port on all addresses, and Linux then delivers to it the datagrams of every group any
+    socket of the machine joined on that port (IP_MULTICAST_ALL, on by default): several buses,
+    one group each, would hear each other.  The option is set through a duplicate of the bus's
+    descriptor (`fileno`, python-can's public API), which shares the socket."""
+    if not sys.platform.startswith("linux"):
+        return
+    family = socket.AF_INET6 if ipaddress.ip_address(group).version == 6 else socket.AF_INET
+    level, option = _MULTICAST_ALL[family]
+    dup = socket.fromfd(bus.fileno(), family, socket.SOCK_DGRAM)
+    try:
+        dup.setsockopt(level, option, 0)
+    finally:
+        dup.close()
 
 
 _private_ids = itertools.count()
 
 
-def open_private_pair(bus_cfg: Bus, tag: str) -> tuple[Any, Any]:
+def open_private_pair(bus_cfg: Bus, tag: str, channel: str | None = None) -> tuple[Any, Any]:
     """The controller's and the drives' buses on a channel of their own (an in-process
     interface such as ``virtual``), so that runs in one process never hear each other; if the
-    second cannot be opened, the first is shut down again."""
-    channel = f"{bus_cfg.channel}-{tag}-{next(_private_ids)}"
+    second cannot be opened, the first is shut down again.  ``channel``: the bus's (default
+    ``bus.channel``)."""
+    channel = f"{bus_cfg.channel if channel is None else channel}-{tag}-{next(_private_ids)}"
     first = open_bus(bus_cfg, channel)
     try:
         return first, open_bus(bus_cfg, channel)
     except BaseException:
         first.shutdown()
         raise
+
+
+def open_buses(bus_cfg: Bus, channels: list[str], tag: str | None = None) -> tuple[list[Any], list[Any]]:
+    """One bus per channel (``bus.buses``): the controller's, and with ``tag`` (an in-process
+    interface) the drives' too, each pair private as in `open_private_pair`; what was opened
+    is shut down again if one cannot be."""
+    ctrl: list[Any] = []
+    sim: list[Any] = []
+    try:
+        for ch in channels:
+            if tag is None:
+                ctrl.append(open_bus(bus_cfg, ch))
+            else:
+                a, b = open_private_pair(bus_cfg, tag, ch)
+                ctrl.append(a)
+                sim.append(b)
+    except BaseException:
+        for b in [*ctrl, *sim]:
+            b.shutdown()
+        raise
+    return ctrl, sim
 
 
 def socketcan_available() -> bool:
