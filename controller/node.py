@@ -221,6 +221,8 @@ class CanMaster:
             self.error_frames += 1
             self.rx["error_frame", 0] += 1
             if self.listener is not None:
+                if self.channel_name is not None:
+                    msg.channel = self.channel_name
                 self.listener.on_message_received(msg)
             return
         entry = self._tpdo_in.get(cid)
@@ -276,6 +278,7 @@ class CanMaster:
         if self.listener is not None:
             if self.channel_name is not None:
                 msg.channel = self.channel_name
+            msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
             self.listener.on_message_received(msg)
 
     def poll(self, timeout_s: float = 0.0, count: int | None = None) -> int:

@@ -22,7 +22,9 @@ class Frame(can.Message):
     def standard(cls, arbitration_id: int, data: bytes, timestamp: float, channel: Any = None,
                  is_rx: bool = False) -> "Frame":
         """A classical frame with an 11-bit id, built without ``Message.__init__``'s argument
-        checks: the protocol's encoders already produced ``data`` of the right length."""
+        checks: the protocol's encoders already produced ``data`` of the right length.  The
+        payload is kept as given (python-can's own frames hold a bytearray; every interface
+        reads either)."""
         new = cls.__new__(cls)
         new.timestamp = timestamp
         new.arbitration_id = arbitration_id
@@ -31,7 +33,7 @@ class Frame(can.Message):
         new.is_error_frame = False
         new.channel = channel
         new.dlc = len(data)
-        new.data = bytearray(data)
+        new.data = data  # bytes, as the encoders made them (immutable: buses may share a frame)
         new.is_fd = False
         new.is_rx = is_rx
         new.bitrate_switch = False

@@ -22,19 +22,32 @@ _frames = st.builds(
 )
 
 
-def _both(frames: list[can.Message]) -> tuple[str, str]:
+def _both(frames: list[can.Message], flush_at: frozenset[int] = frozenset()) -> tuple[str, str]:
+    """Both writers' output; BusLog buffers, and is flushed after the frames in ``flush_at``
+    and at the end."""
     a, b = io.StringIO(), io.StringIO()
     ref, ours = can.CanutilsLogWriter(a, channel="canarm"), BusLog(b, channel="canarm")
-    for m in frames:
+    for i, m in enumerate(frames):
         ref.on_message_received(m)
         ours.on_message_received(m)
+        if i in flush_at:
+            ours.flush()
+    ours.flush()
     return a.getvalue(), b.getvalue()
 
 
-@given(st.lists(_frames, max_size=30))
-def test_same_bytes_as_python_can_for_any_frames(frames: list[can.Message]) -> None:
-    ref, ours = _both(frames)
+@given(st.lists(_frames, max_size=30), st.frozensets(st.integers(0, 30)))
+def test_same_bytes_as_python_can_for_any_frames(frames: list[can.Message], flush_at: frozenset[int]) -> None:
+    ref, ours = _both(frames, flush_at)
     assert ours == ref
+
+
+def test_buffered_frames_reach_the_file_at_stop(tmp_path) -> None:
+    log = BusLog(tmp_path / "bus.log", channel="canarm")
+    log.on_message_received(Frame.standard(0x080, b"\x01", 0.001, "canarm"))
+    assert (tmp_path / "bus.log").read_text() == ""  # buffered: nothing written yet
+    log.stop()
+    assert (tmp_path / "bus.log").read_text() == "(0.001000) canarm 080#01 T\n"
 
 
 def test_the_fast_path_is_taken_and_right_for_canarm_frames() -> None:

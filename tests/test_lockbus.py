@@ -13,23 +13,39 @@ def _pair(channel: str) -> tuple[LockstepBus, LockstepBus]:
     return LockstepBus(channel=channel), LockstepBus(channel=channel)
 
 
-def test_frames_reach_the_other_bus_in_order_as_received_copies() -> None:
+def test_frames_reach_the_other_bus_of_a_pair_in_order_as_sent() -> None:
     a, b = _pair("t-order")
     try:
-        sent = [Frame.standard(0x180 + i, bytes([i, i]), 0.001 * i) for i in range(5)]
+        sent = [Frame.standard(0x180 + i, bytes([i, i]), 0.001 * i, "ctrl") for i in range(5)]
         for f in sent:
             a.send(f)
         assert a.recv(0.0) is None  # no own messages by default
         got = [b.recv(0.0) for _ in sent]
         assert b.recv(0.0) is None
-        assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in got] == \
-            [(f.arbitration_id, bytes(f.data), f.timestamp) for f in sent]
-        assert all(m.is_rx and m.channel == "t-order" for m in got)
-        assert not any(f.is_rx for f in sent)  # the sender's frame is not changed
-        assert all(m is not f for m, f in zip(got, sent))
+        # a pair hands over the sender's frames themselves, unchanged (no copy)
+        assert all(m is f for m, f in zip(got, sent))
+        assert not any(f.is_rx for f in sent) and all(f.channel == "ctrl" for f in sent)
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_more_than_two_buses_on_a_channel_get_received_copies() -> None:
+    a, b, c = (LockstepBus(channel="t-three") for _ in range(3))
+    try:
+        sent = [Frame.standard(0x180 + i, bytes([i, i]), 0.001 * i) for i in range(3)]
+        for f in sent:
+            a.send(f)
+        for bus in (b, c):
+            got = [bus.recv(0.0) for _ in sent]
+            assert bus.recv(0.0) is None
+            assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in got] == \
+                [(f.arbitration_id, bytes(f.data), f.timestamp) for f in sent]
+            assert all(m.is_rx and m.channel == "t-three" and m is not f for m, f in zip(got, sent))
+        assert not any(f.is_rx for f in sent)  # the sender's frame is not changed
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()
 
 
 def test_channels_are_private_and_own_messages_optional() -> None:

@@ -17,13 +17,20 @@ def test_frame_equals_the_message_it_stands_for() -> None:
 
 
 def test_deepcopy_is_independent_and_copy_shares_data() -> None:
-    f = Frame.standard(0x181, bytes(range(8)), 0.0)
+    f = Frame.standard(0x181, bytearray(range(8)), 0.0)  # a mutable payload, as python-can's frames have
     deep, shallow = copy.deepcopy(f), copy.copy(f)
     assert type(deep) is Frame and deep.equals(f) and shallow.equals(f)
     deep.data[0] = 99
     assert f.data[0] == 0
     shallow.data[0] = 7
     assert f.data[0] == 7
+
+
+def test_a_standard_frame_keeps_the_encoders_immutable_bytes() -> None:
+    data = bytes(range(8))
+    f = Frame.standard(0x181, data, 0.0)
+    assert f.data is data and f.dlc == 8
+    assert f.equals(can.Message(arbitration_id=0x181, data=data, is_extended_id=False, timestamp=0.0, is_rx=False))
 
 
 def test_a_frame_crosses_a_virtual_bus_intact() -> None:

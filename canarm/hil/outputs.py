@@ -63,6 +63,9 @@ class LoopOutputs:
             for m in frames:
                 log_frame(m)  # type: ignore[misc]
             frames.clear()
+            flush = getattr(self.log, "flush", None)
+            if flush is not None:  # BusLog buffers: format this cycle's frames now, not all at the end
+                flush()
 
     def close(self) -> None:
         self.flush()

@@ -1,11 +1,21 @@
-"""``bus.log``: python-can's candump-format writer, with a fast path for the frames canarm sends.
+"""``bus.log``: python-can's candump-format writer, buffered, with a fast path for the frames
+canarm sends.
 
-`CanutilsLogWriter` builds each line from a string of ``+=`` pieces and checks every flag of
-every frame; at five frames a lockstep cycle that was about a tenth of the run.  `BusLog` is
-the same writer (a subclass, so its output, its ``file`` and its ``stop`` are python-can's):
-a classical frame with an 11-bit id, no error, remote or FD flag, is written with one
-f-string; every other frame goes through python-can's own code.  A test checks the two give
-the same bytes for any frame.
+`CanutilsLogWriter` formats each frame as it arrives: a method call, a string of ``+=``
+pieces, a check of every flag and one ``write`` per frame.  At five frames a lockstep cycle
+that was about a tenth of the run.  `BusLog` is the same writer (a subclass, so its output,
+its ``file`` and its ``stop`` are python-can's), changed in two ways:
+
+* ``on_message_received`` only appends the frame to a list (it is the list's own ``append``,
+  so the node's call costs no Python frame); `flush` formats the list into the file in one
+  ``write``.  The lockstep loop flushes every few hundred cycles, and ``stop`` flushes the
+  rest, so an interrupted run loses nothing.  Frames are immutable once sent (lockstep's
+  buses share their payload), so a frame formatted later is the frame that was sent.
+* a classical frame with an 11-bit id and no error, remote or FD flag is one f-string, and a
+  run of frames with the same timestamp (a cycle's SYNC and PDOs) formats that time once;
+  every other frame goes through python-can's own code.
+
+A test checks that the output is byte for byte python-can's for any frames.
 """
 
 from __future__ import annotations
@@ -19,6 +29,9 @@ class BusLog(can.CanutilsLogWriter):
     def __init__(self, file: Any, channel: str = "vcan0", append: bool = False, **kwargs: Any) -> None:
         super().__init__(file, channel=channel, append=append, **kwargs)
         self._names: dict[Any, str] = {}  # msg.channel -> the name candump shows
+        self._prefixes: dict[Any, dict[int, str]] = {}  # msg.channel -> id -> "<channel> <id>#"
+        self._frames: list[can.Message] = []
+        self.on_message_received = self._frames.append  # type: ignore[method-assign]
 
     def _name(self, channel: Any) -> str:
         name = self._names.get(channel)
@@ -29,15 +42,40 @@ class BusLog(can.CanutilsLogWriter):
             name = self._names[channel] = str(c)
         return name
 
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or msg.is_fd:
-            return super().on_message_received(msg)
+    def flush(self) -> None:
+        """Format every frame received since the last flush into the file."""
+        frames = self._frames
+        if not frames:
+            return
+        lines: list[str] = []
+        add = lines.append
+        prefixes = self._prefixes
         last = self.last_timestamp
         if last is None:  # as python-can: the first frame's time is the floor for every later one
-            last = self.last_timestamp = msg.timestamp or 0.0
-        ts = msg.timestamp
-        if ts is None or ts < last:
-            ts = last
-        name = self._names.get(msg.channel) or self._name(msg.channel)
-        self.file.write(f"({ts:f}) {name} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
-                        f"{' R' if msg.is_rx else ' T'}\n")
+            last = self.last_timestamp = frames[0].timestamp or 0.0
+        prev_ts = stamp = None
+        for msg in frames:
+            if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or msg.is_fd:
+                self.file.write("".join(lines))
+                lines.clear()
+                can.CanutilsLogWriter.on_message_received(self, msg)
+                continue
+            ts = msg.timestamp
+            if ts is None or ts < last:
+                ts = last
+            if ts != prev_ts or not ts:  # (0.0 == -0.0, but they print differently)
+                prev_ts, stamp = ts, f"({ts:f}) "
+            # "<channel> <id>#", made once per channel and id
+            by_id = prefixes.get(msg.channel)
+            if by_id is None:
+                by_id = prefixes[msg.channel] = {}
+            prefix = by_id.get(msg.arbitration_id)
+            if prefix is None:
+                prefix = by_id[msg.arbitration_id] = f"{self._name(msg.channel)} {msg.arbitration_id:03X}#"
+            add(f"{stamp}{prefix}{msg.data.hex().upper()}{' R' if msg.is_rx else ' T'}\n")
+        frames.clear()
+        self.file.write("".join(lines))
+
+    def stop(self) -> None:
+        self.flush()
+        super().stop()

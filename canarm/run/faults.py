@@ -35,6 +35,7 @@ import can
 
 from protocol.errors import ProtocolError
 from protocol.frames import Function, classify
+from protocol.message import Frame
 
 from ..scenario import schema  # a fault's keys, kinds and defaults: schema.Fault
 
@@ -128,8 +129,10 @@ class FaultInjector(can.BusABC):
             if due:
                 self._delayed = [d for d in self._delayed if d[0] > now_s]
                 for _, _, msg in sorted(due, key=lambda d: (d[0], d[1])):
-                    msg.timestamp = max(msg.timestamp, now_s)
-                    self.bus.send(msg)
+                    # a copy: the sender's frame is as it was sent (its log may hold it still)
+                    late = Frame.__copy__(msg)
+                    late.timestamp = max(msg.timestamp, now_s)
+                    self.bus.send(late)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         now = self.clock()

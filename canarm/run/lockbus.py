@@ -4,8 +4,12 @@ python-can's ``virtual`` interface is built for threads: every send deep-copies 
 each receiver and puts it through a locked ``queue.Queue``, and every ``recv`` goes through
 `BusABC.recv`'s timeout loop, filter check and a debug log call.  In lockstep one thread runs
 the master and the drives in a fixed order, so none of that buys anything: here a send appends
-one shallow copy per receiver (its own ``is_rx``, ``channel`` and ``timestamp``; the payload is
-shared, since no one writes into a frame after sending it) to a deque, and ``recv`` pops it.
+the frame to the receiver's deque, and ``recv`` pops it.  Between the two buses of a pair the
+receiver gets the sender's frame object itself, as the sender made it (``is_rx`` false, the
+sender's ``channel``, ``preserve_timestamps`` implied): no one writes into a frame after
+sending it, and a node that logs what it receives marks it received itself (`CanMaster`
+does).  With more than two buses on a channel, or ``receive_own_messages``, each receiver
+gets a shallow copy with its own ``is_rx``, ``channel`` and ``timestamp`` (the payload shared).
 
 It is a `can.BusABC` (registered as the python-can interface ``canarm_lockstep``), so the
 nodes cannot tell it from any other bus.  Real time keeps python-can's own interfaces: this
@@ -43,7 +47,12 @@ class LockstepBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
-        for bus in self._peers:
+        peers = self._peers
+        if len(peers) == 2 and not self.receive_own_messages:
+            # the usual lockstep pair: the frame itself goes to the other side (no copy)
+            (peers[1] if peers[0] is self else peers[0]).queue.append(msg)
+            return
+        for bus in peers:
             if bus is self and not self.receive_own_messages:
                 continue
             copy = Frame.__copy__(msg)  # works for any can.Message: it copies the slots

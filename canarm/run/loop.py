@@ -248,6 +248,10 @@ class ControllerLoop:
         self.result.cycles_done += 1
         if k % 500 == 0:
             self.progress.update(t_s)
+        if k % 50 == 0 and self.log is not None:
+            # bus.log in chunks of ~250 frames (BusLog buffers them): a larger buffer outlives
+            # the garbage collector's young generation and costs more than it saves
+            self.log.flush()
         self.k = k + 1
         if self.k >= self.n_cycles:
             self._event(t_bus, None, "end_of_run", f"{self.n_cycles} cycles done")

@@ -103,8 +103,9 @@ class Records:
         self.tau.extend(torque)
         self.true.extend(true)
         self.rows += 1
-        if self.trace is not None:
-            self.trace.write(k, (t_s, *estimates, *error, *position, *torque, *true))
+        trace = self.trace
+        if trace is not None and k % trace.every == 0:
+            trace.write(k, (t_s, *estimates, *error, *position, *torque, *true))
 
     def close(self) -> None:
         if self.trace is not None:
