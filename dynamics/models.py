@@ -163,6 +163,59 @@ class TwoLinkArm:
         det = m11 * m22 - m12 * m12
         return ((m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
 
+    def rk4(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
+            n: int, h: float, coulomb_smoothing_radps: float = 0.0) -> tuple[list[float], list[float]]:
+        """``n`` classical RK4 steps of length ``h`` of qdd = `forward_dynamics` under constant
+        ``tau``: the plant's integrator with the model fused in.  The stages and the algebra are
+        those of ``firmware_sim.plant._rk4`` and `forward_dynamics`, operation for operation (a
+        test checks bit equality); only the calls, tuples and attribute reads between them are
+        gone, which were most of a lockstep cycle's physics."""
+        m1, m2, k1, v1, k2, v2 = p
+        l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
+        t1, t2 = tau
+        ws = coulomb_smoothing_radps
+        sin, cos, tanh = math.sin, math.cos, math.tanh
+        h_ = m2 * l1 * l2
+        m22 = m2 * l2 * l2
+        m1m2 = m1 + m2
+
+        def acc(q1: float, q2: float, qd1: float, qd2: float) -> tuple[float, float]:
+            s1 = sin(q1)
+            s2 = sin(q2)
+            c2 = cos(q2)
+            s12 = sin(q1 + q2)
+            m12 = m22 + h_ * c2
+            m11 = m1m2 * l1 * l1 + m22 + 2.0 * h_ * c2
+            if ws > 0.0:
+                f1 = tanh(qd1 / ws)
+                f2 = tanh(qd2 / ws)
+            else:
+                f1 = 1.0 if qd1 > 0.0 else -1.0 if qd1 < 0.0 else 0.0
+                f2 = 1.0 if qd2 > 0.0 else -1.0 if qd2 < 0.0 else 0.0
+            g12 = m2 * l2 * g * s12
+            r1 = t1 - (m1m2 * l1 * g * s1 + g12 - h_ * s2 * (qd2 * qd2 + 2.0 * qd1 * qd2) + k1 * f1 + v1 * qd1)
+            r2 = t2 - (h_ * s2 * qd1 * qd1 + g12 + k2 * f2 + v2 * qd2)
+            det = m11 * m22 - m12 * m12
+            return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+        x1, x2 = q
+        u1, u2 = qd
+        half = 0.5 * h
+        sixth = h / 6.0
+        for _ in range(n):
+            a1, b1 = acc(x1, x2, u1, u2)
+            p1, p2, w1, w2 = x1 + half * u1, x2 + half * u2, u1 + half * a1, u2 + half * b1
+            a2, b2 = acc(p1, p2, w1, w2)
+            r1, r2, y1, y2 = x1 + half * w1, x2 + half * w2, u1 + half * a2, u2 + half * b2
+            a3, b3 = acc(r1, r2, y1, y2)
+            s1, s2, z1, z2 = x1 + h * y1, x2 + h * y2, u1 + h * a3, u2 + h * b3
+            a4, b4 = acc(s1, s2, z1, z2)
+            x1 += sixth * (u1 + 2.0 * (w1 + y1) + z1)
+            x2 += sixth * (u2 + 2.0 * (w2 + y2) + z2)
+            u1 += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            u2 += sixth * (b1 + 2.0 * (b2 + b3) + b4)
+        return [x1, x2], [u1, u2]
+
     def inverse_dynamics(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float],
                          qdd: Sequence[float]) -> Vector:
         """tau = M qdd + Q = W p in closed form: the control law (3) evaluates it every cycle

@@ -96,6 +96,7 @@ class Drive:
     last_emcy_s: float = -math.inf
     master_heartbeat_s: float | None = None  # consumer heartbeat: armed by the first one
     comm: DriveComm = field(init=False)
+    values: dict = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         defaults = self.defaults if self.defaults is not None else DriveDefaults(
@@ -107,6 +108,7 @@ class Drive:
         )
         self.comm = DriveComm(self.node, build_dictionary(self.node, defaults), powered=lambda: self.powered,
                               operational=lambda: self.nmt is NmtState.OPERATIONAL)
+        self.values = self.comm.values  # the dictionary's values (one dict for the node's life)
         self.rescale()
 
     def rescale(self) -> None:

@@ -54,10 +54,12 @@ from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
 
 from .axis import (ABORT_DISABLE_VOLTAGE, ABORT_FAULT, ABORT_QUICK_STOP, ER_COMMUNICATION, ER_GENERIC, ER_PROFILE,
                    ERROR_BEHAVIOUR, POWERED, Drive, DriveConfig)
-from .cia402 import PowerStateMachine
+from .cia402 import _STATUSWORD, PowerStateMachine
 from .comm import ERROR_CODE, MODE, MODE_DISPLAY, POSITION, STATUSWORD, TORQUE_ACTUAL, VELOCITY, RpdoSlot
 from .plant import ArmPlant
 from .watchdog import WatchdogPolicy
+
+_OPERATIONAL = NmtState.OPERATIONAL  # read every cycle: one global instead of an attribute chain
 
 
 class FirmwareSimError(Exception):
@@ -393,17 +395,32 @@ class DriveSimulator:
         self.t_phys_s = t_s
         if last is None or t_s <= last:
             return
-        locked = [not d.powered for d in self.drives]
-        if all(locked) and self.plant.t_s == 0.0:
-            return  # not yet started: time stands still for the arm
-        self._apply_parameter_events()
-        tau = [d.active_torque_Nm + (0.0 if held else n) for d, n, held in zip(self.drives, self._noise, locked)]
-        self.plant.step(tau, t_s - last, locked if any(locked) else None)
+        # the torques, and which joints their brakes hold (one pass: this runs every cycle)
+        tau = []
+        held = 0
+        for d, n in zip(self.drives, self._noise):
+            if d.power.state in POWERED:
+                tau.append(d.active_torque_Nm + n)
+            else:
+                tau.append(d.active_torque_Nm)
+                held += 1
+        plant = self.plant
+        locked = None
+        if held:
+            if held == len(tau) and plant.t_s == 0.0:
+                return  # not yet started: time stands still for the arm
+            locked = [d.power.state not in POWERED for d in self.drives]
+        if self._next_parameter_event < len(self.parameter_events):
+            self._apply_parameter_events()
+        plant.step(tau, t_s - last, locked)
 
     # ------------------------------------------------------------------ the cycle
     def on_sync(self, counter: int, timestamp: float, elapsed_s: float | None = None, bus: int = 0) -> None:
         drives = self._bus_drives[bus]
-        if not any(d.nmt is NmtState.OPERATIONAL for d in drives):
+        for d in drives:
+            if d.nmt is _OPERATIONAL:
+                break
+        else:
             return  # SYNC is for PDO communication, which only runs in operational
         # The first SYNC of a cycle time moves the arm; the other buses' SYNCs of the same cycle
         # only latch and sample their own drives.
@@ -419,7 +436,7 @@ class DriveSimulator:
         self.last_sync_s = timestamp
         self.advance_to(timestamp)
         for d in drives:
-            if d.nmt is NmtState.OPERATIONAL:
+            if d.nmt is _OPERATIONAL:
                 d.latch(elapsed_s)
         if first:
             self._next_noise()
@@ -530,16 +547,15 @@ class DriveSimulator:
             q, qd = [q[j] for j in joints], [qd[j] for j in joints]
         count = self._bus_syncs[bus]
         due: list[list[tuple[int, bytes]]] = []
-        operational = NmtState.OPERATIONAL
         for d, x, v in zip(drives, q, qd):
-            if d.nmt is not operational:
+            if d.nmt is not _OPERATIONAL:
                 continue
-            values = d.comm.values
+            values = d.values
             sc = d.scaling
             # A multi-turn counter wraps at i32, as an encoder's does; velocity saturates.
             values[POSITION] = sc.rad_to_counts_wrapping(x)
             values[VELOCITY] = sc.radps_to_velocity_saturating(v)
-            sw = d.power.statusword
+            sw = _STATUSWORD[d.power.state]
             if values[MODE_DISPLAY] != MODE_CST:
                 sw &= ~SW_DRIVE_FOLLOWS_COMMAND  # the cyclic target torque is not followed
             values[STATUSWORD] = sw
@@ -547,12 +563,16 @@ class DriveSimulator:
             values[ERROR_CODE] = d.error_code
             due.append(d.comm.sync_frames(count, timestamp))
         # the first TPDO of every drive, then the second, ...: the order of today's wire
+        more = False
         for frames in due:
             if frames:
-                send(frames[0][0], frames[0][1], timestamp)
-        for frames in due:
-            for cob, data in frames[1:]:
+                cob, data = frames[0]
                 send(cob, data, timestamp)
+                more = more or len(frames) > 1
+        if more:
+            for frames in due:
+                for cob, data in frames[1:]:
+                    send(cob, data, timestamp)
 
     @property
     def states(self) -> list[PowerState]:

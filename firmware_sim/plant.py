@@ -76,6 +76,16 @@ class ArmPlant:
         ``locked[j]`` true: joint j is held by its brake (see `locked_acceleration`)."""
         if dt_s <= 0.0:
             return
+        # substeps: ceil, but a period that is the bound plus rounding noise (1e-3 from
+        # differenced timestamps is 0.0010000000000000009) stays one substep
+        if locked is None:
+            fused = getattr(self.model, "rk4", None)  # the model's own fused integrator (two-link)
+            if fused is not None:
+                n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
+                self.position, self.velocity = fused(self.parameters, self.position, self.velocity, tau, n,
+                                                     dt_s / n, self.coulomb_smoothing_radps)
+                self.t_s += dt_s
+                return
         acc = self.acceleration
         if locked is not None and any(locked):
             if all(locked):  # everything held: the arm stands still
@@ -91,8 +101,6 @@ class ArmPlant:
 
                 def acc(q: Sequence[float], qd: Sequence[float], tau: Sequence[float]) -> np.ndarray:
                     return np.asarray(locked_acc(q, qd, tau), dtype=float)
-        # ceil, but a period that is the bound plus rounding noise (1e-3 from differenced
-        # timestamps is 0.0010000000000000009) stays one substep
         n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n
         rk4 = _rk4_two_joints if len(self.position) == 2 else _rk4

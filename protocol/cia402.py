@@ -83,6 +83,10 @@ class Command(Enum):
     ENABLE_OPERATION = "enable operation"
     FAULT_RESET = "fault reset"
 
+    # Members are singletons and compare by identity, so the identity hash is right; Enum's own
+    # hashes the name in Python code, and the drives look commands and states up every cycle.
+    __hash__ = object.__hash__
+
     @property
     def controlword(self) -> int:
         """The canonical controlword that issues this command."""
@@ -173,6 +177,8 @@ class PowerState(Enum):
     QUICK_STOP_ACTIVE = "quick stop active"
     FAULT_REACTION_ACTIVE = "fault reaction active"
     FAULT = "fault"
+
+    __hash__ = object.__hash__  # as Command's: identity, in C
 
 
 # (mask, value) per state, straight from the CiA 402 statusword table.

@@ -295,3 +295,18 @@ def test_a_urdf_arm_with_some_joints_braked_integrates_on_vectors():
     assert np.all(np.abs(q[[2, 3]] - q0[[2, 3]]) > 1e-6)  # gravity swings the free elbow and wrist
     plant.step([0.0] * 6, 1e-3, locked=[True] * 6)  # every drive off again (a quick stop)
     assert isinstance(plant.velocity, np.ndarray) and not plant.velocity.any()
+
+
+def test_the_two_link_models_fused_rk4_takes_the_plants_steps_bit_for_bit():
+    """TwoLinkArm.rk4 (what the plant calls for an unbraked two-link arm) is `_rk4_two_joints`
+    on `forward_dynamics`, operation for operation: the same floats, not merely close ones."""
+    from firmware_sim.plant import _rk4_two_joints
+
+    arm = TwoLinkArm()
+    plant = ArmPlant(arm, list(PAPER), [0.3, -0.7], [1.1, -0.4], 5e-3, 1e-3)
+    for ws in (5e-3, 0.0):
+        plant.coulomb_smoothing_radps = ws
+        for tau, qd in (([10.0, -3.0], [1.1, -0.4]), ([0.0, 0.0], [0.0, 0.0]), ([-250.0, 120.0], [-2e-3, 3e-3])):
+            a = _rk4_two_joints(plant.acceleration, plant.position, qd, tau, 3, 4e-4)
+            b = arm.rk4(plant.parameters, plant.position, qd, tau, 3, 4e-4, ws)
+            assert a == (b[0], b[1]) or (list(a[0]), list(a[1])) == b
