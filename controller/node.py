@@ -177,7 +177,12 @@ class CanMaster:
 
     def write(self, torques_Nm: Sequence[float], controlwords: Sequence[int], timestamp: float) -> list[int]:
         """The command RPDO(s) of every joint; returns the raw per-mille torques actually sent."""
-        raws = [self.clamp_torque(t, j) for j, t in enumerate(torques_Nm)]
+        raws = []
+        for t, limit, to_permille in zip(torques_Nm, self.max_torques_Nm, self._to_permille):
+            # clamp_torque, inline (every cycle, every joint)
+            if t != t:  # NaN: never put it on the wire
+                t = 0.0
+            raws.append(to_permille(limit if t > limit else -limit if t < -limit else t))
         send = self._send
         for layout, cw, raw in zip(self._rpdo_out, controlwords, raws):
             for kind, cob, pack, simple, template, cw_i, tq_i in layout:
@@ -301,6 +306,9 @@ class CanMaster:
 
     def read(self) -> JointState:
         """The latest feedback, in rad and rad/s."""
+        if len(self.nodes) == 2:  # the paper's arm: no list comprehensions for two values
+            (c1, c2), (p1, p2), (v1, v2) = self.position_counts, self._rad_per_count, self.velocity_raw
+            return JointState([c1 * p1, c2 * p2], [v1 * VELOCITY_UNIT_RADPS, v2 * VELOCITY_UNIT_RADPS])
         return JointState([c * p for c, p in zip(self.position_counts, self._rad_per_count)],
                           [v * VELOCITY_UNIT_RADPS for v in self.velocity_raw])
 

@@ -74,7 +74,7 @@ class TraceWriter:
     def write(self, k: int, row: tuple[float, ...]) -> None:
         if k % self.every == 0:
             # float(): a numpy float's repr is "np.float64(...)"; float's is the shortest round trip
-            self.file.write(",".join([repr(float(x)) for x in row]) + "\n")
+            self.file.write(",".join(map(repr, map(float, row))) + "\n")
 
     def close(self) -> None:
         self.file.close()
@@ -86,37 +86,33 @@ def trace_every(timing: Timing, output: Output) -> int:
 
 
 class Records:
-    """One row per trajectory cycle.  Flat C arrays: an extend is ~10x cheaper than a numpy row
-    write; `into` turns them into the result's (cycles, width) arrays at the end."""
+    """One row per trajectory cycle, ``(t, estimates, errors, positions, torques, true
+    parameters)`` appended to one flat C array (one ``extend`` a cycle: several times cheaper
+    than a numpy row write, and than one array per quantity); `into` cuts it into the result's
+    (cycles, width) arrays at the end.  The trace gets the same row every ``every``-th cycle."""
 
     def __init__(self, trace: TraceWriter | None) -> None:
         self.trace = trace
-        self.t, self.est, self.err, self.pos, self.tau, self.true = (array("d") for _ in range(6))
+        self.flat = array("d")
         self.rows = 0
 
     def append(self, k: int, t_s: float, estimates: Sequence[float], error: Sequence[float],
                position: Sequence[float], torque: Sequence[float], true: Sequence[float]) -> None:
-        self.t.append(t_s)
-        self.est.extend(estimates)
-        self.err.extend(error)
-        self.pos.extend(position)
-        self.tau.extend(torque)
-        self.true.extend(true)
+        row = (t_s, *estimates, *error, *position, *torque, *true)
+        self.flat.extend(row)
         self.rows += 1
         trace = self.trace
         if trace is not None and k % trace.every == 0:
-            trace.write(k, (t_s, *estimates, *error, *position, *torque, *true))
+            trace.write(k, row)
 
     def close(self) -> None:
         if self.trace is not None:
             self.trace.close()
 
     def into(self, r: RunResult, n_joints: int, n_parameters: int) -> None:
-        k = self.rows
-
-        def rows(a: array, width: int) -> np.ndarray:
-            return np.frombuffer(a, dtype=float)[: k * width].reshape(k, width).copy()
-
-        r.t_s = np.frombuffer(self.t, dtype=float)[:k].copy()
-        r.estimates, r.true_parameters = rows(self.est, n_parameters), rows(self.true, n_parameters)
-        r.error_rad, r.position_rad, r.torque_Nm = rows(self.err, n_joints), rows(self.pos, n_joints), rows(self.tau, n_joints)
+        k, n, p = self.rows, n_joints, n_parameters
+        table = np.frombuffer(self.flat, dtype=float)[: k * (1 + 2 * p + 3 * n)].reshape(k, 1 + 2 * p + 3 * n)
+        cols = np.cumsum([0, 1, p, n, n, n, p])
+        t, est, err, pos, tau, true = (table[:, a:b].copy() for a, b in zip(cols[:-1], cols[1:]))
+        r.t_s = t[:, 0].copy()
+        r.estimates, r.error_rad, r.position_rad, r.torque_Nm, r.true_parameters = est, err, pos, tau, true
