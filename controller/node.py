@@ -81,8 +81,10 @@ class CanMaster:
         self.sdo_listening = [False] * n  # a commissioning of drive j waits for its answers
         self.error_frames = 0
         self.sent = 0  # frames sent in all
-        self.tx = Counter()  # frames sent, by (kind, data length)
-        self.rx = Counter()  # frames received, by (kind, data length)
+        # frames sent and received, by (kind, data length): plain dicts, not Counters (a dict
+        # subclass misses the interpreter's fast path for d[k] += 1, and this runs per frame)
+        self._tx: dict[tuple[str, int], int] = {}
+        self._rx: dict[tuple[str, int], int] = {}
         self.rx_errors = Counter()  # undecodable frames, by reason
         self.master_node = 127
         self.heartbeat_period_s = 0.0  # the master's own heartbeat; 0: none
@@ -154,7 +156,11 @@ class CanMaster:
         if self.foreign.loopback:
             self.foreign.sent(arbitration_id, data)
         self.sent += 1
-        self.tx[kind, len(data)] += 1
+        key = (kind, len(data))
+        try:
+            self._tx[key] += 1
+        except KeyError:
+            self._tx[key] = 1
         if self.listener is not None:
             self.listener.on_message_received(msg)
 
@@ -224,7 +230,7 @@ class CanMaster:
         cid = msg.arbitration_id
         if msg.is_error_frame:
             self.error_frames += 1
-            self.rx["error_frame", 0] += 1
+            self._count_rx(("error_frame", 0))
             if self.listener is not None:
                 if self.channel_name is not None:
                     msg.channel = self.channel_name
@@ -279,12 +285,29 @@ class CanMaster:
             # Counted and kept out of the loop; the drive-safety work turns it into events.
             self.rx_errors[type(exc).__name__] += 1
             kind = "invalid"
-        self.rx[kind, len(msg.data)] += 1
+        key = (kind, len(msg.data))
+        try:
+            self._rx[key] += 1
+        except KeyError:
+            self._rx[key] = 1
         if self.listener is not None:
             if self.channel_name is not None:
                 msg.channel = self.channel_name
             msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
             self.listener.on_message_received(msg)
+
+    def _count_rx(self, key: tuple[str, int]) -> None:
+        self._rx[key] = self._rx.get(key, 0) + 1
+
+    @property
+    def tx(self) -> Counter:
+        """Frames sent, by (kind, data length)."""
+        return Counter(self._tx)
+
+    @property
+    def rx(self) -> Counter:
+        """Frames received, by (kind, data length)."""
+        return Counter(self._rx)
 
     def poll(self, timeout_s: float = 0.0, count: int | None = None) -> int:
         """Handle every frame already received (waiting up to ``timeout_s`` for the first), or
