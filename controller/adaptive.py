@@ -327,6 +327,29 @@ class AdaptiveComputedTorque:
         tau = computed_torque(self.model, p, q, qd, desired, e, ed, self.gains)
         return CycleOutput(tau, e, p, qdd, n_reset)
 
+    def _reset(self, p: np.ndarray, rounds: int = 50) -> tuple[np.ndarray, int, int]:
+        """The generalised reset: (28) on the box, then every adapted body projected back onto
+        the consistent set.  The projection can move a parameter past its bound + delta (an
+        inertia the triangle inequalities push up), so the two alternate until both hold.  Each
+        step is a move towards a convex set that holds the true parameters (the box by (28)'s
+        premise, the consistent set by physics), so no step moves the estimate farther from
+        them; alternating projections onto two such sets converge to a point of both.  Returns
+        (p, parameters reset, bodies projected)."""
+        ad = self.adaptation
+        n_reset = moved = 0
+        for _ in range(rounds):
+            low, high = p <= self._low_reset, p >= self._high_reset  # (28)
+            if low.any() or high.any():
+                n_reset += int(low.sum() + high.sum())
+                p = np.where(low, self._low, np.where(high, self._high, p))
+            if not ad.bodies:
+                break
+            step = consistency_reset(p, ad.bodies, ad.consistency_eps, ad.consistency_length_m)
+            moved += step
+            if not step or not ((p <= self._low_reset) | (p >= self._high_reset)).any():
+                break
+        return p, n_reset, moved
+
     def _update_arrays(self, t_s: float, state: JointState, adapt: bool, fresh: bool) -> CycleOutput:
         """`update` for n joints on numpy arrays: the same law, step by step."""
         q = np.asarray(state.position, dtype=float)
@@ -352,12 +375,9 @@ class AdaptiveComputedTorque:
             w = model.regressor(q, qd, qdd)
             y = model.solve_mass_matrix(p, q, ed + self._alpha * e)  # (27); raises unless M^ > 0
             p = p + self._dt_gamma * (w.T @ y)
-            low, high = p <= self._low_reset, p >= self._high_reset  # (28)
-            if low.any() or high.any():
-                n_reset = int(low.sum() + high.sum())
-                p = np.where(low, self._low, np.where(high, self._high, p))
+            p, n_reset, moved = self._reset(p)
             if ad.bodies:
-                self.projections += consistency_reset(p, ad.bodies, ad.consistency_eps, ad.consistency_length_m)
+                self.projections += moved
                 if not all(is_consistent(p[b.start:b.start + 10], b.mass_low, b.mass_high, ad.consistency_eps,
                                          ad.consistency_length_m) for b in ad.bodies):
                     self.inconsistent_cycles += 1

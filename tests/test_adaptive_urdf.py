@@ -146,3 +146,28 @@ def test_ur5e_payload_law_learns_a_picked_up_payload() -> None:
     assert abs(m_hat - 2.5) < 0.25
     assert rms_baseline > 5 * rms
     assert math.isfinite(rms)
+
+
+def test_the_generalised_reset_alternates_until_box_and_consistency_both_hold() -> None:
+    """(28) then one projection can leave a parameter past its bound + delta (the projection
+    raises an inertia the triangle inequalities need); the reset alternates the two until both
+    hold.  The payload estimate here is one that a single pass leaves 3.5 mkg m^2 outside."""
+    from canarm import scenario as scn
+    from canarm.run.setup import build
+
+    s = scn.load(str(ARMS.parent / "ur5-payload.yaml"), [])
+    ctl = build(s).controller()
+    ad = ctl.adaptation
+    body = ad.bodies[0]
+    sl = slice(body.start, body.start + 10)
+    p = np.array(ctl.estimates, dtype=float)
+    p[sl] = [1.6041, 0.2362, -0.2539, -0.4903, -0.0399, -0.051, 0.0282, -0.0062, -0.0693, -0.0651]
+
+    once = np.where(p >= ctl._high_reset, ctl._high, np.where(p <= ctl._low_reset, ctl._low, p))
+    consistency_reset(once, ad.bodies, ad.consistency_eps, ad.consistency_length_m)
+    assert ((once > ctl._high_reset) | (once < ctl._low_reset)).any()  # what one pass left
+
+    out, resets, moved = ctl._reset(p.copy())
+    assert not ((out > ctl._high_reset) | (out < ctl._low_reset)).any()
+    assert inertia.is_consistent(out[sl], body.mass_low, body.mass_high, ad.consistency_eps, ad.consistency_length_m)
+    assert resets > 0 and moved > 1
