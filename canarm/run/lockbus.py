@@ -43,16 +43,17 @@ class LockstepBus(can.BusABC):
         self._peers = _CHANNELS.setdefault(channel, [])
         self._peers.append(self)
         self._open = True
+        self._pair_queue: deque[can.Message] | None = None
+        _pair_up(self._peers)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pair = self._pair_queue
+        if pair is not None:  # the usual lockstep pair: the frame itself goes to the other side
+            pair.append(msg)
+            return
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
-        peers = self._peers
-        if len(peers) == 2 and not self.receive_own_messages:
-            # the usual lockstep pair: the frame itself goes to the other side (no copy)
-            (peers[1] if peers[0] is self else peers[0]).queue.append(msg)
-            return
-        for bus in peers:
+        for bus in self._peers:
             if bus is self and not self.receive_own_messages:
                 continue
             copy = Frame.__copy__(msg)  # works for any can.Message: it copies the slots
@@ -78,7 +79,17 @@ class LockstepBus(can.BusABC):
     def shutdown(self) -> None:
         if self._open:
             self._open = False
+            self._pair_queue = None
             self._peers.remove(self)
+            _pair_up(self._peers)
             if not self._peers:
                 _CHANNELS.pop(self.channel_id, None)
         super().shutdown()
+
+
+def _pair_up(peers: list[LockstepBus]) -> None:
+    """Exactly two open buses on a channel, neither hearing its own frames: each sends straight
+    into the other's queue (`send`'s fast path); otherwise every send takes the general path."""
+    two = len(peers) == 2 and not any(b.receive_own_messages for b in peers)
+    for b in peers:
+        b._pair_queue = (peers[1] if b is peers[0] else peers[0]).queue if two else None
