@@ -25,6 +25,9 @@ from typing import Any
 import can
 
 
+_UNSET = object()  # no channel seen yet (None is a channel: the writer's default)
+
+
 class BusLog(can.CanutilsLogWriter):
     def __init__(self, file: Any, channel: str = "vcan0", append: bool = False, **kwargs: Any) -> None:
         super().__init__(file, channel=channel, append=append, **kwargs)
@@ -54,6 +57,8 @@ class BusLog(can.CanutilsLogWriter):
         if last is None:  # as python-can: the first frame's time is the floor for every later one
             last = self.last_timestamp = frames[0].timestamp or 0.0
         prev_ts = stamp = None
+        channel: Any = _UNSET
+        by_id: dict[int, str] = {}
         for msg in frames:
             if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or msg.is_fd:
                 self.file.write("".join(lines))
@@ -61,17 +66,19 @@ class BusLog(can.CanutilsLogWriter):
                 can.CanutilsLogWriter.on_message_received(self, msg)
                 continue
             ts = msg.timestamp
-            if ts is None or ts < last:
-                ts = last
-            if ts != prev_ts or not ts:  # (0.0 == -0.0, but they print differently)
-                prev_ts, stamp = ts, f"({ts:f}) "
+            if ts != prev_ts or not ts:  # a cycle's frames share one time: formatted once
+                if ts is None or ts < last:
+                    ts = last
+                prev_ts, stamp = msg.timestamp, f"({ts:f}) "
             # "<channel> <id>#", made once per channel and id
-            by_id = prefixes.get(msg.channel)
-            if by_id is None:
-                by_id = prefixes[msg.channel] = {}
+            if msg.channel is not channel:
+                channel = msg.channel
+                by_id = prefixes.get(channel)
+                if by_id is None:
+                    by_id = prefixes[channel] = {}
             prefix = by_id.get(msg.arbitration_id)
             if prefix is None:
-                prefix = by_id[msg.arbitration_id] = f"{self._name(msg.channel)} {msg.arbitration_id:03X}#"
+                prefix = by_id[msg.arbitration_id] = f"{self._name(channel)} {msg.arbitration_id:03X}#"
             add(f"{stamp}{prefix}{msg.data.hex().upper()}{' R' if msg.is_rx else ' T'}\n")
         frames.clear()
         self.file.write("".join(lines))
