@@ -178,22 +178,25 @@ class TwoLinkArm:
         h_ = m2 * l1 * l2
         m22 = m2 * l2 * l2
         m1m2 = m1 + m2
+        # left-to-right prefixes of forward_dynamics' products, computed once: the same floats
+        m11_0 = m1m2 * l1 * l1 + m22
+        h2 = 2.0 * h_
+        m2l2g = m2 * l2 * g
+        m1m2l1g = m1m2 * l1 * g
 
         def acc(q1: float, q2: float, qd1: float, qd2: float) -> tuple[float, float]:
-            s1 = sin(q1)
             s2 = sin(q2)
             c2 = cos(q2)
-            s12 = sin(q1 + q2)
             m12 = m22 + h_ * c2
-            m11 = m1m2 * l1 * l1 + m22 + 2.0 * h_ * c2
+            m11 = m11_0 + h2 * c2
             if ws > 0.0:
                 f1 = tanh(qd1 / ws)
                 f2 = tanh(qd2 / ws)
             else:
                 f1 = 1.0 if qd1 > 0.0 else -1.0 if qd1 < 0.0 else 0.0
                 f2 = 1.0 if qd2 > 0.0 else -1.0 if qd2 < 0.0 else 0.0
-            g12 = m2 * l2 * g * s12
-            r1 = t1 - (m1m2 * l1 * g * s1 + g12 - h_ * s2 * (qd2 * qd2 + 2.0 * qd1 * qd2) + k1 * f1 + v1 * qd1)
+            g12 = m2l2g * sin(q1 + q2)
+            r1 = t1 - (m1m2l1g * sin(q1) + g12 - h_ * s2 * (qd2 * qd2 + 2.0 * qd1 * qd2) + k1 * f1 + v1 * qd1)
             r2 = t2 - (h_ * s2 * qd1 * qd1 + g12 + k2 * f2 + v2 * qd2)
             det = m11 * m22 - m12 * m12
             return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
