@@ -1,14 +1,22 @@
 """``canarm bench``: speed figures, measured side by side in one run and printed as ratios.
 
-Timing on a shared machine is noisy, so every figure is the median of several repeats and is
-set against a floor measured in the same run:
+Timing on a shared machine is noisy, so every figure is the median of ``--repeats`` and is set
+against a floor measured in the same run (issue 10's acceptance figures, targets for the paper
+scenario):
 
-* lockstep speed: the paper scenario as ``canarm run`` does it (trace.csv and bus.log written),
-  as simulated time over wall time; the issue's target is >= 10x real time;
+* lockstep with all outputs, in this process: the run as ``canarm run`` does it (trace.csv and
+  bus.log during the loop; report.json and the PNGs after it, `canarm.run.command.write_outputs`),
+  as the loop's time (target <= 1.2 s for 30 s, >= 25x real time) and the outputs' time after it;
+* the whole ``canarm run`` process (``python -m canarm.cli run ... -q`` into a temporary
+  directory): interpreter start-up, imports, the run and every output; target <= 2.0 s;
+* lockstep without outputs (set-up and loop only), and the outputs' cost as the ratio of the
+  two runs' whole times (set-up to the last PNG against set-up and loop); target <= 1.25x;
+* the lockstep cycle (the all-outputs loop's time per cycle) against the median
+  `AdaptiveComputedTorque.update`, measured between the same repeats: the ratio is the figure to
+  trust on a noisy host, as both sides slow down together (target <= 4x);
 * the python-can floor: the same frame traffic (SYNC, 2 x RPDO1, 2 x TPDO1, 2 x TPDO2 every
-  ``bus.tpdo2_every`` cycles) sent and received on two ``virtual`` buses with no work at all, per cycle; the ratio
-  says how much of a lockstep cycle is python-can's own cost;
-* controller compute per cycle: one `AdaptiveComputedTorque.update` (feedback in → torque out);
+  ``bus.tpdo2_every`` cycles) sent and received on two ``virtual`` buses with no work at all,
+  per cycle; the ratio says how much of a lockstep cycle python-can's own cost would be;
 * real time (``--no-realtime`` skips it; `canarm.hil.bench`): one run on ``virtual`` (drives in
   a thread) and one on ``udp_multicast`` (two processes, inside ``scripts/in-private-net``),
   each with its floors measured in the same run: loop jitter p99 against the wake-up floor,
@@ -16,12 +24,16 @@ set against a floor measured in the same run:
   latency against ``update()`` alone, the verdict; ``--load`` repeats them under a CPU hog;
   and the highest rate of 1, 2, 4, 5, 8, 10 kHz that runs ``--realtime-seconds`` with no
   missed cycle (and feedback in time).
+
+The first in-process repeat pays the one-off imports (matplotlib among them); the median of
+three does not, and the whole-process figure does, as every ``canarm run`` does.
 """
 
 from __future__ import annotations
 
 import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -37,18 +49,43 @@ from .run.lockstep import run_lockstep
 from .run.setup import build
 
 
-def lockstep_speed(s: scn.Scenario, repeats: int, with_outputs: bool) -> dict[str, float]:
+def _lockstep_once(s: scn.Scenario, with_outputs: bool) -> tuple[float, float]:
+    """One run: (the loop's seconds, the whole seconds from set-up to the last output)."""
+    from .run.command import write_outputs
+
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        r = run_lockstep(s, Path(d) if with_outputs else None)
+        if r.status != "completed":
+            raise RuntimeError(f"benchmark run failed: {r.error}")
+        if with_outputs:
+            write_outputs(Path(d), r)  # report.json and the PNGs, as canarm run writes them
+        return r.wall_s, time.perf_counter() - t0
+
+
+def _speed(s: scn.Scenario, runs: list[tuple[float, float]]) -> dict[str, float]:
+    sim_s = s.timing.duration_s
+    loop = statistics.median(r[0] for r in runs)
+    whole = statistics.median(r[1] for r in runs)
+    # wall_s_*: the loop alone (trace.csv and bus.log are written during it), as r.wall_s
+    return {"simulated_s": sim_s, "wall_s_median": loop, "wall_s_min": min(r[0] for r in runs),
+            "whole_s_median": whole, "after_loop_s_median": statistics.median(r[1] - r[0] for r in runs),
+            "speed_factor": sim_s / loop, "cycle_us": loop / (sim_s * s.timing.rate_hz) * 1e6}
+
+
+def process_wall(scenario: str, sets: list[str], repeats: int) -> dict[str, float]:
+    """Wall seconds of whole ``canarm run`` processes (interpreter start-up to exit, every output)."""
     walls = []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:
-            r = run_lockstep(s, Path(d) if with_outputs else None)
-        if r.status != "completed":
-            raise RuntimeError(f"benchmark run failed: {r.error}")
-        walls.append(r.wall_s)
-    sim_s = s.timing.duration_s
-    wall = statistics.median(walls)
-    return {"simulated_s": sim_s, "wall_s_median": wall, "wall_s_min": min(walls), "speed_factor": sim_s / wall,
-            "cycle_us": wall / (sim_s * s.timing.rate_hz) * 1e6}
+            cmd = [sys.executable, "-m", "canarm.cli", "run", scenario, *(f"--set={x}" for x in sets), "--out", d, "-q"]
+            t0 = time.perf_counter()
+            done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            walls.append(time.perf_counter() - t0)
+        if done.returncode != 0:
+            last = (done.stderr.strip().splitlines() or ["(no message)"])[-1]
+            raise RuntimeError(f"benchmark process failed (exit {done.returncode}): {last}")
+    return {"wall_s_median": statistics.median(walls), "wall_s_min": min(walls), "command": " ".join(cmd[1:-2])}
 
 
 def python_can_floor(cycles: int, tpdo2_every: int, n_nodes: int = 2) -> float:
@@ -106,26 +143,46 @@ def controller_compute(s: scn.Scenario, cycles: int) -> dict[str, float]:
 def run(args: Any) -> int:
     s = scn.load(args.scenario, args.set or [])
     repeats = args.repeats
+    paper = s.name == "paper"
     print(f"canarm bench: scenario {s.name}, {s.timing.duration_s:g} s at {s.timing.rate_hz:g} Hz, "
           f"median of {repeats} runs", file=sys.stderr)
-    full = lockstep_speed(s, repeats, with_outputs=True)
-    bare = lockstep_speed(s, repeats, with_outputs=False)
+    # Interleaved, so that a busy spell on the machine hits each figure and its reference alike.
+    full_runs, bare_runs, computes, ratios = [], [], [], []
+    for _ in range(repeats):
+        full_runs.append(_lockstep_once(s, with_outputs=True))
+        bare_runs.append(_lockstep_once(s, with_outputs=False))
+        computes.append(controller_compute(s, 20_000))
+        ratios.append(full_runs[-1][0] / (s.timing.duration_s * s.timing.rate_hz) * 1e6 / computes[-1]["median_us"])
+    full, bare = _speed(s, full_runs), _speed(s, bare_runs)
+    compute = {k: statistics.median(c[k] for c in computes) for k in ("median_us", "p99_us")}
+    compute["max_us"] = max(c["max_us"] for c in computes)
+    cycle_over_update = statistics.median(ratios)
+    outputs_cost = full["whole_s_median"] / bare["whole_s_median"]
+    process = process_wall(args.scenario, list(args.set or []), repeats)
     n_nodes = sum(len(b.nodes) for b in s.bus.buses) or len(s.bus.nodes)
     floor_us = statistics.median(python_can_floor(20_000, s.bus.tpdo2_every, n_nodes) for _ in range(repeats))
-    compute = controller_compute(s, 20_000)
     results = {
         "lockstep": full,
         "lockstep_no_outputs": bare,
+        "outputs_cost": outputs_cost,
+        "canarm_run_process": process,
+        "cycle_over_update": cycle_over_update,
         "python_can_floor_us_per_cycle": floor_us,
         "controller_compute_us": compute,
     }
+    sim = f"{full['simulated_s']:g} s"
+    target = "; target >= 25x" if paper else "; target >= 3x" if s.name == "ur5-payload" else ""
     rows = [
-        ("lockstep speed (canarm run, outputs written)", f"{full['speed_factor']:.1f}x real time",
-         f"{full['wall_s_median']:.2f} s wall for {full['simulated_s']:g} s"
-         + ("; target >= 10x" if s.name == "paper" else "; target >= 3x" if s.name == "ur5-payload" else "")),
+        ("lockstep speed, all outputs (canarm run)", f"{full['speed_factor']:.1f}x real time",
+         f"loop {full['wall_s_median']:.2f} s for {sim}{target}; then report.json and PNGs "
+         f"{full['after_loop_s_median']:.2f} s"),
+        ("canarm run, whole process", f"{process['wall_s_median']:.2f} s wall",
+         f"python -m canarm.cli run, interpreter start to exit{'; target <= 2.0 s' if paper else ''}"),
         ("lockstep speed, no outputs", f"{bare['speed_factor']:.1f}x real time",
-         f"outputs cost {full['wall_s_median'] / bare['wall_s_median']:.2f}x"),
+         f"loop {bare['wall_s_median']:.2f} s; outputs cost {outputs_cost:.2f}x (set-up to last output)"
+         + ("; target <= 1.25x" if paper else "")),
         ("lockstep cycle", f"{full['cycle_us']:.1f} us",
+         f"{cycle_over_update:.2f}x the controller's update{' (target <= 4x)' if paper else ''}, "
          f"{full['cycle_us'] / floor_us:.2f}x the python-can floor"),
         ("python-can virtual-bus floor", f"{floor_us:.1f} us/cycle",
          f"{floor_us / full['cycle_us']:.0%} of a lockstep cycle"),

@@ -6,15 +6,19 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from .. import scenario as scn
 from ..usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir
+
+if TYPE_CHECKING:  # annotations only: ``canarm validate`` and ``dbc`` need no run machinery
+    from .records import RunResult
 
 
 def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
     """``canarm run`` in lockstep: the run, its baseline if asked, report.json, the plots."""
     from .lockstep import run_lockstep
-    from .report import build_report, summary_table, write_json
+    from .report import summary_table
 
     if any(getattr(args, f, None) is not None for f in ("interface", "channel", "bitrate")) or args.bus_option:
         raise UsageError("--interface, --channel, --bitrate and --bus-option need --realtime "
@@ -28,12 +32,7 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
         base_dir.mkdir(exist_ok=True)
         baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress, label=f"{s.name} (non-adaptive)",
                                 stop=args.stop)
-    report = build_report(result, baseline)
-    write_json(out / "report.json", report)
-    if s.output.plots and result.cycles_done > 1 and result.status != "interrupted":
-        from .plots import write_plots
-
-        write_plots(out, result, baseline)
+    report = write_outputs(out, result, baseline)
     if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
@@ -42,6 +41,21 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
     if result.status == "interrupted" or (baseline is not None and baseline.status == "interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
+
+
+def write_outputs(out: Path, result: RunResult, baseline: RunResult | None = None) -> dict[str, Any]:
+    """What ``canarm run`` writes after the loop (trace.csv and bus.log are written during it):
+    report.json, and the PNGs unless the scenario turns them off or the run was interrupted.
+    Returns the report. `canarm.bench` times exactly this."""
+    from .report import build_report, write_json
+
+    report = build_report(result, baseline)
+    write_json(out / "report.json", report)
+    if result.setup.scenario.output.plots and result.cycles_done > 1 and result.status != "interrupted":
+        from .plots import write_plots  # matplotlib: imported only when a run is plotted
+
+        write_plots(out, result, baseline)
+    return report
 
 
 def validate(args: argparse.Namespace, s: scn.Scenario) -> int:
