@@ -12,8 +12,6 @@ import json
 import sys
 from collections.abc import Sequence
 
-from controller.adaptive import ConfigurationError
-
 from . import scenario as scn
 from .interrupt import StopFlag, stop_on_signals
 from .usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UsageError
@@ -221,7 +219,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_check_host)
 
-    from .sweep.command import add_parser as add_sweep_parser
+    from .sweep.parser import add_parser as add_sweep_parser
 
     add_sweep_parser(sub)
 
@@ -262,6 +260,14 @@ def make_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _usage_errors() -> tuple[type[Exception], ...]:
+    """The errors that are a user's mistake. The controller's `ConfigurationError` counts only
+    once its module is loaded (before that, nothing can have raised one): importing it up front
+    would load numpy into every ``canarm`` call, ``--help`` included."""
+    adaptive = sys.modules.get("controller.adaptive")
+    return (scn.ScenarioError, UsageError, *((adaptive.ConfigurationError,) if adaptive is not None else ()))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
@@ -270,7 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with stop_on_signals(args.stop):
             return args.func(args)
-    except (scn.ScenarioError, ConfigurationError, UsageError) as exc:
+    except _usage_errors() as exc:
         print(f"canarm: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
