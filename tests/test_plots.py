@@ -110,3 +110,47 @@ def test_moving_rms() -> None:
     x = np.random.default_rng(0).normal(size=1000)
     m = moving_rms(x, 50)
     assert m[500] == pytest.approx(np.sqrt(np.mean(x[475:525] ** 2)))
+
+
+
+def test_reused_panel_draws_as_a_fresh_figure(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    """Figures 3–8 share one figure and axes, emptied between PNGs: each PNG has the same pixels
+    as its figure drawn alone on a fresh one, whatever the axes showed before (other limits,
+    ticks, legend)."""
+    from matplotlib.image import imread
+
+    from canarm.run.plots import _error_figure, _parameter_figure, _Single
+
+    result, _ = runs
+    draws = {"m1": lambda ax, p: _parameter_figure(ax, p, result, "m1", 3, "sub"),
+             "e1": lambda ax, p: _error_figure(ax, p, result, 0, 7, "sub"),
+             "k2": lambda ax, p: _parameter_figure(ax, p, result, "k2", 6, "sub"),
+             "e2": lambda ax, p: _error_figure(ax, p, result, 1, 8, "sub")}
+    reused = _Single()
+    for name, draw in draws.items():
+        fresh = _Single()
+        a, b = reused.save(draw(reused.ax, tmp_path / f"reused_{name}.png")), fresh.save(draw(fresh.ax, tmp_path / f"{name}.png"))
+        assert np.array_equal(imread(a), imread(b)), name
+    assert not np.array_equal(imread(tmp_path / "m1.png"), imread(tmp_path / "k2.png"))  # a test that can fail
+
+
+def test_png_bytes_are_the_pixels_savefig_writes(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    """Our PNG writer (unfiltered rows, zlib level 1) against matplotlib's own savefig (Pillow):
+    the same pixels, decoded by Pillow; RGBA is kept where a pixel is not opaque."""
+    from matplotlib import rc_context
+    from matplotlib.image import imread
+
+    from canarm.run.plots import DPI, _error_figure, _Single, png_bytes
+
+    result, _ = runs
+    panel = _Single()
+    _error_figure(panel.ax, tmp_path / "ours.png", result, 0, 7, "sub")
+    with rc_context({"text.hinting": "no_hinting"}):  # as _write_png draws
+        panel.fig.savefig(tmp_path / "theirs.png", dpi=DPI)
+    panel.save(tmp_path / "ours.png")
+    ours, theirs = imread(tmp_path / "ours.png"), imread(tmp_path / "theirs.png")
+    assert ours.shape[2] == 3 and theirs.shape[2] == 4 and np.all(theirs[:, :, 3] == 1.0)
+    assert np.array_equal(ours, theirs[:, :, :3])
+    rgba = np.random.default_rng(0).integers(0, 256, size=(5, 7, 4), dtype=np.uint8)
+    (tmp_path / "rgba.png").write_bytes(png_bytes(rgba))
+    assert np.array_equal(np.round(imread(tmp_path / "rgba.png") * 255).astype(np.uint8), rgba)

@@ -1,16 +1,26 @@
 """PNG plots of a run, after figures 3–8 of Craig, Hsu & Sastry (1986).
 
-Uses ``matplotlib.figure.Figure`` on an Agg canvas directly: no pyplot, no global figure
-registry, so ``write_plots`` is safe to call repeatedly and from worker processes. Long
-series are decimated to a min/max envelope (spikes survive, ~5000 points a line).
+Uses ``matplotlib.figure.Figure`` on an Agg canvas directly: no pyplot (its import and global
+figure registry buy nothing when nothing is shown), so ``write_plots`` is safe to call
+repeatedly and from worker processes. This module is imported only when a run is plotted
+(`canarm.run.command.write_outputs`): matplotlib's import is ~0.3 s of every ``canarm run``.
+
+Cost, measured (issue 10): a fresh figure creates its axes' tick objects on its first draw, a
+third of a single-panel PNG, so figures 3–8, which share one size and layout, are drawn on
+one reused figure and axes (`_Single`), emptied between PNGs. A long series is decimated to
+a min/max pair per half pixel column of its axes (`_points`), at the samples' own times:
+every column's extremes, spikes included, are drawn, for ~2500 points instead of 30 000.
 """
 
 from __future__ import annotations
 
+import struct
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from matplotlib import rc_context
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -19,8 +29,8 @@ from matplotlib.ticker import NullLocator
 if TYPE_CHECKING:  # annotations only: plotting needs no bus or controller imports
     from .records import RunResult
 
-DPI = 110
-MAX_POINTS = 5000  # per plotted line
+DPI = 100  # 750 x 420 px for a single panel: the axes' text at its 8–10 pt, legible
+MAX_POINTS = 5000  # per plotted line, where no axes width is given
 
 #: Paper figure number and file name of each parameter estimate plot.
 PARAMETER_FIGURES = {"m1": (3, "fig3_m1.png"), "m2": (4, "fig4_m2.png"),
@@ -45,18 +55,37 @@ def unit(name: str) -> str:
     return {"m": "kg", "k": "N·m", "v": "N·m·s/rad"}.get(name[:1], "")
 
 
+def columns(ax: Axes) -> int:
+    """The axes' width in pixel columns at the PNG's resolution: the most buckets a
+    decimated line can show (figure size and margins are fixed, so this is known before drawing)."""
+    return max(1, int(ax.bbox.width))
+
+
+def _points(ax: Axes) -> int:
+    """Points for a decimated line on ``ax``: a min and a max for each half pixel column, so no
+    bucket spans more than one column. Against the whole series drawn on the same axes (a noisy
+    30 000-sample walk with a one-sample spike), 0.5 % of the axes' pixels differ by more than
+    an eighth of full scale, all of them antialiasing of strokes narrower than a pixel (one
+    bucket a column: 0.8 %; 5000 points: 0.3 %)."""
+    return 4 * columns(ax)
+
+
 def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """At most ``max_points`` points: per bucket its min and max (in the bucket's own order),
-    so a one-cycle spike is still drawn; short series are returned as they are."""
+    """At most ``max_points`` of the series' own samples: per bucket its min and its max, at
+    their own times and in time order, so a one-cycle spike is still drawn; short series are
+    returned as they are. With ``_points(ax)`` points a bucket is half a pixel column: the line
+    goes through every column's extremes, so it lights the pixels the whole series would, but
+    for antialiasing."""
     n = len(t)
     if n <= max_points:
         return t, y
     size = -(-n // (max_points // 2))  # ceil
-    starts = np.arange(0, n, size)
-    lo, hi = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
-    falling = y[starts] > y[np.minimum(starts + size, n) - 1]
-    yy = np.column_stack([np.where(falling, hi, lo), np.where(falling, lo, hi)]).ravel()
-    return np.repeat(t[starts], 2), yy
+    k = -(-n // size)
+    # pad with the last sample: argmin/argmax take the first of equal values, so never a pad
+    padded = np.concatenate([y, np.full(k * size - n, y[-1])]).reshape(k, size)
+    base = np.arange(k) * size
+    idx = np.sort(np.column_stack([base + padded.argmin(axis=1), base + padded.argmax(axis=1)]), axis=1).ravel()
+    return t[idx], y[idx]
 
 
 def peaks(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -105,10 +134,72 @@ def _figure(w: float, h: float, **margins: float) -> Figure:
     return fig
 
 
+def png_bytes(rgba: np.ndarray) -> bytes:
+    """A PNG of an 8-bit (height, width, 4) image: RGB when every pixel is opaque (a plot on its
+    white background), each row unfiltered (PNG filter 0), deflated at zlib level 1.
+
+    ``savefig`` hands the pixels to Pillow, which tries five filters on every row and deflates
+    at level 6: for these images that was a third of all the plotting instructions (callgrind),
+    and its files are no smaller (the 1100 x 870 px estimate grid: 31 ms and 126 kB there,
+    8.5 ms and 122 kB here). Plots are mostly flat colour, which deflate alone compresses well."""
+    h, w, _ = rgba.shape
+    opaque = bool(np.all(rgba[:, :, 3] == 255))
+    pixels = rgba[:, :, :3] if opaque else rgba
+    rows = np.empty((h, 1 + w * pixels.shape[2]), dtype=np.uint8)
+    rows[:, 0] = 0  # filter type 0 (None) for every row
+    rows[:, 1:] = pixels.reshape(h, -1)
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2 if opaque else 6, 0, 0, 0)  # 8 bits, RGB or RGBA
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows.tobytes(), 1))
+            + chunk(b"IEND", b""))
+
+
+def _write_png(fig: Figure, path: Path) -> Path:
+    """Draw ``fig`` on its canvas (at the figure's own dpi, as savefig(dpi=DPI) would) and write
+    the pixels with `png_bytes`.
+
+    Glyphs are drawn unhinted: the fonts' TrueType hinting programs were a tenth of the plotting
+    instructions, and at 8–11 pt on a 100 dpi PNG the text looks the same without them."""
+    with rc_context({"text.hinting": "no_hinting"}):
+        fig.canvas.draw()
+    path.write_bytes(png_bytes(np.asarray(fig.canvas.buffer_rgba())))
+    return path
+
+
 def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+    _write_png(fig, path)
     fig.clear()  # no pyplot registry to close it from; drop the artists now
     return path
+
+
+class _Single:
+    """One 7.5 x 4.2 in figure with one axes, reused for every single-panel PNG (figures 3–8).
+
+    The axes keeps its spines and tick objects from PNG to PNG; `save` writes the PNG and then
+    removes what was drawn, and turns autoscaling back on, so the next PNG is drawn as on a
+    fresh axes (tests/test_plots.py compares the pixels)."""
+
+    def __init__(self) -> None:
+        self.fig = _figure(7.5, 4.2, **_SINGLE)
+        self.ax = self.fig.add_subplot()
+
+    def save(self, path: Path) -> Path:
+        _write_png(self.fig, path)
+        ax = self.ax
+        for artist in [*ax.lines, *ax.patches, *ax.texts, *ax.collections]:
+            artist.remove()
+        if ax.legend_ is not None:
+            ax.legend_.remove()
+        ax.set(title="", xlabel="", ylabel="")
+        ax.relim()  # the data limits of nothing: the next lines set them afresh
+        ax.set_autoscale_on(True)
+        return path
+
+    def close(self) -> None:
+        self.fig.clear()
 
 
 def _events(ax: Axes, result: RunResult, text: bool = True) -> None:
@@ -128,7 +219,7 @@ def _estimate(ax: Axes, result: RunResult, j: int, bounds: bool = False) -> None
     name = result.setup.names[j]
     t = result.t_s
     est, true = result.estimates[:, j], result.true_parameters[:, j]
-    ax.plot(*decimate(t, est), label=f"estimate of {name}", **_EST)
+    ax.plot(*decimate(t, est, _points(ax)), label=f"estimate of {name}", **_EST)
     ax.step(*steps(t, true), where="post", label=f"true {name}", **_TRUE)
     if bounds:
         c = result.setup.scenario.controller
@@ -165,26 +256,16 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
 
     # Figures 3–6: one estimate each, against the true value. Titles are placed at a fixed
     # y=1.0 throughout: automatic placement measures every tick label, ~0.03 s an axes.
+    single = _Single()
     for name, (num, fname) in PARAMETER_FIGURES.items():
-        if name not in names:
-            continue
-        fig = _figure(7.5, 4.2, **_SINGLE)
-        ax = fig.add_subplot()
-        _estimate(ax, result, names.index(name))
-        ax.legend(loc="best")
-        ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10, y=1.0)
-        paths.append(_save(fig, out_dir / fname))
+        if name in names:
+            paths.append(single.save(_parameter_figure(single.ax, out_dir / fname, result, name, num, sub)))
 
     # Figures 7–8: servo error of each joint.
     for j, (num, fname) in ERROR_FIGURES.items():
-        if j >= n:
-            continue
-        fig = _figure(7.5, 4.2, **_SINGLE)
-        ax = fig.add_subplot()
-        _error_axes(ax, result, j)
-        ax.set_xlabel("t (s)")
-        ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10, y=1.0)
-        paths.append(_save(fig, out_dir / fname))
+        if j < n:
+            paths.append(single.save(_error_figure(single.ax, out_dir / fname, result, j, num, sub)))
+    single.close()
 
     # All estimates in a grid, with bounds and reset thresholds (a URDF arm: one grid per group).
     groups = getattr(result.setup.model, "groups", None)
@@ -209,6 +290,22 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     if baseline is not None and len(baseline.t_s) >= 2:
         paths.append(_comparison(out_dir / "baseline_comparison.png", result, baseline))
     return paths
+
+
+def _parameter_figure(ax: Axes, path: Path, result: RunResult, name: str, num: int, sub: str) -> Path:
+    """Figures 3–6 on ``ax``: one estimate against its true value."""
+    _estimate(ax, result, result.setup.names.index(name))
+    ax.legend(loc="best")
+    ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10, y=1.0)
+    return path
+
+
+def _error_figure(ax: Axes, path: Path, result: RunResult, j: int, num: int, sub: str) -> Path:
+    """Figures 7–8 on ``ax``: the servo error of joint ``j``."""
+    _error_axes(ax, result, j)
+    ax.set_xlabel("t (s)")
+    ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10, y=1.0)
+    return path
 
 
 def _estimates_grid(path: Path, result: RunResult, indices: Sequence[int], title: str) -> Path:
@@ -240,7 +337,7 @@ def _estimates_grid(path: Path, result: RunResult, indices: Sequence[int], title
 def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
     """Servo error of joint ``j`` with its tail RMS in the legend."""
     rms, tail_s = tail_rms(result)
-    ax.plot(*decimate(result.t_s, result.error_rad[:, j]), color=_ADAPT, lw=1.0,
+    ax.plot(*decimate(result.t_s, result.error_rad[:, j], _points(ax)), color=_ADAPT, lw=1.0,
             label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms[j]:.2e} rad)")
     ax.axhline(0.0, color="k", lw=0.6, zorder=0)
     _events(ax, result)
@@ -274,12 +371,12 @@ def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
         for run, label, color in runs:
             t, e = run.t_s, run.error_rad[:, j]
             rms, run_tail_s = tail_rms(run)
-            lin.plot(*decimate(t, e), color=color, lw=1.0,
+            lin.plot(*decimate(t, e, _points(lin)), color=color, lw=1.0,
                      label=f"{label}: RMS last {run_tail_s:g} s = {rms[j]:.2e} rad")
-            log.plot(*peaks(t, np.abs(e)), color=color, lw=0.6, alpha=0.3)
+            log.plot(*peaks(t, np.abs(e), columns(log)), color=color, lw=0.6, alpha=0.3)
             w = max(1, int(round(window_s / run.setup.period_s)))
             m = moving_rms(e, w)
-            log.plot(*decimate(t, m), color=color, lw=1.6, label=f"{label}, RMS over {window_s:g} s")
+            log.plot(*decimate(t, m, _points(log)), color=color, lw=1.6, label=f"{label}, RMS over {window_s:g} s")
             if np.any(m > 0):
                 floor = min(floor, float(m[m > 0].min()))
         for ax in (lin, log):
