@@ -147,7 +147,7 @@ def png_bytes(rgba: np.ndarray) -> bytes:
     pixels = rgba[:, :, :3] if opaque else rgba
     rows = np.empty((h, 1 + w * pixels.shape[2]), dtype=np.uint8)
     rows[:, 0] = 0  # filter type 0 (None) for every row
-    rows[:, 1:] = pixels.reshape(h, -1)
+    rows[:, 1:].reshape(h, w, pixels.shape[2])[...] = pixels  # one copy, into the rows (a view)
 
     def chunk(tag: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
