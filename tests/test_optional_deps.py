@@ -44,8 +44,12 @@ def test_help_and_validate_stay_light(tmp_path) -> None:
                                                              "distributed"} == set()
 
 
-def test_a_run_imports_matplotlib_only_to_plot(tmp_path) -> None:
+def test_a_run_leaves_matplotlib_to_its_plotting_process(tmp_path) -> None:
+    """``canarm run`` imports no matplotlib itself: without plots none is needed, with plots the
+    forked plotting process (canarm.run.plotter) imports it and draws the PNGs."""
     run = ["run", "paper", "--duration", "0.05", "-q", "--out"]
-    bare = _imported([*run, str(tmp_path / "a"), "--no-plots"], str(tmp_path))
-    assert {"numpy", "can"} <= bare and not bare & {"matplotlib", "cantools", "pinocchio", "dask", "distributed"}
-    assert "matplotlib" in _imported([*run, str(tmp_path / "b")], str(tmp_path))
+    for out, extra in (("a", ["--no-plots"]), ("b", [])):
+        loaded = _imported([*run, str(tmp_path / out), *extra], str(tmp_path))
+        assert {"numpy", "can"} <= loaded and not loaded & {"matplotlib", "cantools", "pinocchio", "dask", "distributed"}
+    assert not list((tmp_path / "a").glob("*.png"))
+    assert len(list((tmp_path / "b").glob("*.png"))) == 8

@@ -154,3 +154,87 @@ def test_png_bytes_are_the_pixels_savefig_writes(runs: tuple[RunResult, RunResul
     rgba = np.random.default_rng(0).integers(0, 256, size=(5, 7, 4), dtype=np.uint8)
     (tmp_path / "rgba.png").write_bytes(png_bytes(rgba))
     assert np.array_equal(np.round(imread(tmp_path / "rgba.png") * 255).astype(np.uint8), rgba)
+
+
+def test_the_plotting_process_draws_the_same_pngs(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    import threading
+
+    from canarm.run.plotter import Plotter
+
+    result, baseline = runs
+    (tmp_path / "here").mkdir()
+    (tmp_path / "child").mkdir()
+    here = write_plots(tmp_path / "here", result, baseline)
+    with Plotter() as p:
+        assert p.forked == (threading.active_count() == 1)
+        child = p.write_plots(tmp_path / "child", result, baseline)
+    assert [c.name for c in child] == [h.name for h in here]
+    for c, h in zip(child, here):
+        assert c.read_bytes() == h.read_bytes(), c.name
+
+
+def test_a_failure_in_the_plotting_process_is_a_plot_error(runs: tuple[RunResult, RunResult], tmp_path: Path) -> None:
+    from canarm.run.plotter import Plotter, PlotError
+
+    result, _ = runs
+    with Plotter() as p:
+        if not p.forked:
+            pytest.skip("this process has threads: no plotting process")
+        with pytest.raises(PlotError, match="FileNotFoundError"):
+            p.write_plots(tmp_path / "no-such-dir", result)
+        proc = p._proc
+    assert proc.exitcode == 0
+
+
+def test_an_unused_plotting_process_exits_and_threads_mean_no_fork(runs: tuple[RunResult, RunResult],
+                                                                   tmp_path: Path) -> None:
+    import threading
+
+    from canarm.run.plotter import Plotter
+
+    with Plotter() as p:
+        proc = p._proc
+    assert proc is None or (not proc.is_alive() and proc.exitcode == 0)
+    release = threading.Event()
+    t = threading.Thread(target=release.wait)
+    t.start()
+    try:
+        with Plotter() as p:
+            assert not p.forked  # a process with another thread is not forked: drawn here
+            check_pngs(p.write_plots(tmp_path, runs[0]), tmp_path, RUN_FIGURES)
+    finally:
+        release.set()
+        t.join()
+
+
+def test_the_plotting_process_ends_when_its_parent_dies() -> None:
+    """A parent killed before it sends the run: the child sees its pipe close and exits, not
+    waiting forever as an orphan (it closes its copy of the parent's end when it starts)."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    code = ("import os\nfrom canarm.run.plotter import Plotter\np = Plotter().__enter__()\n"
+            "print(p._proc.pid if p.forked else 0, flush=True)\nos._exit(0)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    pid = int(parent.stdout.readline())  # not to EOF: an orphaned child would hold the pipe open
+    parent.wait()
+    parent.stdout.close()
+    if pid == 0:
+        pytest.skip("no plotting process forked")
+    deadline = time.monotonic() + 30.0  # it first finishes importing matplotlib
+    while _running(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = _running(pid)
+    if alive:
+        os.kill(pid, 9)  # the orphan this test made
+    assert not alive
+
+
+def _running(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().rsplit(") ", 1)[1][0] != "Z"
+    except FileNotFoundError:
+        return False

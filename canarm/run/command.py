@@ -12,12 +12,14 @@ from .. import scenario as scn
 from ..usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir
 
 if TYPE_CHECKING:  # annotations only: ``canarm validate`` and ``dbc`` need no run machinery
+    from .plotter import Plotter
     from .records import RunResult
 
 
 def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
     """``canarm run`` in lockstep: the run, its baseline if asked, report.json, the plots."""
     from .lockstep import run_lockstep
+    from .plotter import Plotter
     from .report import summary_table
 
     if any(getattr(args, f, None) is not None for f in ("interface", "channel", "bitrate")) or args.bus_option:
@@ -25,14 +27,15 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
                          "(lockstep runs on private in-process virtual buses)")
     out = out_dir(args.out, s.name)
     progress = None if args.quiet else sys.stderr
-    result = run_lockstep(s, out, progress=progress, label=s.name, stop=args.stop)
-    baseline = None
-    if s.output.compare_baseline and result.adaptive and result.status == "completed":
-        base_dir = out / "baseline"
-        base_dir.mkdir(exist_ok=True)
-        baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress, label=f"{s.name} (non-adaptive)",
-                                stop=args.stop)
-    report = write_outputs(out, result, baseline)
+    with Plotter(fork=s.output.plots) as plotter:  # imports matplotlib in a child while the loop runs
+        result = run_lockstep(s, out, progress=progress, label=s.name, stop=args.stop)
+        baseline = None
+        if s.output.compare_baseline and result.adaptive and result.status == "completed":
+            base_dir = out / "baseline"
+            base_dir.mkdir(exist_ok=True)
+            baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress,
+                                    label=f"{s.name} (non-adaptive)", stop=args.stop)
+        report = write_outputs(out, result, baseline, plotter)
     if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
@@ -43,18 +46,19 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
     return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
 
 
-def write_outputs(out: Path, result: RunResult, baseline: RunResult | None = None) -> dict[str, Any]:
+def write_outputs(out: Path, result: RunResult, baseline: RunResult | None = None,
+                  plotter: Plotter | None = None) -> dict[str, Any]:
     """What ``canarm run`` writes after the loop (trace.csv and bus.log are written during it):
-    report.json, and the PNGs unless the scenario turns them off or the run was interrupted.
-    Returns the report. `canarm.bench` times exactly this."""
+    report.json, and the PNGs unless the scenario turns them off or the run was interrupted,
+    drawn by ``plotter`` (its child process), else here. Returns the report. `canarm.bench`
+    times this in its own process."""
+    from .plotter import Plotter
     from .report import build_report, write_json
 
     report = build_report(result, baseline)
     write_json(out / "report.json", report)
     if result.setup.scenario.output.plots and result.cycles_done > 1 and result.status != "interrupted":
-        from .plots import write_plots  # matplotlib: imported only when a run is plotted
-
-        write_plots(out, result, baseline)
+        (plotter or Plotter(fork=False)).write_plots(out, result, baseline)  # matplotlib only now
     return report
 
 
