@@ -2,8 +2,8 @@
 
 Uses ``matplotlib.figure.Figure`` on an Agg canvas directly: no pyplot (its import and global
 figure registry buy nothing when nothing is shown), so ``write_plots`` is safe to call
-repeatedly and from worker processes. This module is imported only when a run is plotted
-(`canarm.run.command.write_outputs`): matplotlib's import is ~0.3 s of every ``canarm run``.
+repeatedly and from worker processes. This module is imported only when a run is plotted,
+by ``canarm run``'s plotting process (`canarm.run.plotter`): matplotlib's import is ~0.3 s.
 
 Cost, measured (issue 10): a fresh figure creates its axes' tick objects on its first draw, a
 third of a single-panel PNG, so figures 3–8, which share one size and layout, are drawn on
