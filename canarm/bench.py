@@ -45,6 +45,7 @@ import can
 from protocol.message import Frame
 
 from . import scenario as scn
+from .compiled import describe
 from .run.lockstep import run_lockstep
 from .run.setup import build
 
@@ -76,11 +77,15 @@ def _speed(s: scn.Scenario, runs: list[tuple[float, float]]) -> dict[str, float]
 def process_wall(scenario: str, sets: list[str], repeats: int) -> dict[str, float]:
     """Wall seconds of whole ``canarm run`` processes (interpreter start-up to exit, every output)."""
     walls = []
+    if Path(scenario).exists():
+        scenario = str(Path(scenario).resolve())
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:
             cmd = [sys.executable, "-m", "canarm.cli", "run", scenario, *(f"--set={x}" for x in sets), "--out", d, "-q"]
             t0 = time.perf_counter()
-            done = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+            # run from the temporary directory: the installed canarm (compiled or not, as this
+            # process imports it), not a checkout's source that may be the working directory
+            done = subprocess.run(cmd, cwd=d, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
             walls.append(time.perf_counter() - t0)
         if done.returncode != 0:
             last = (done.stderr.strip().splitlines() or ["(no message)"])[-1]
@@ -144,8 +149,9 @@ def run(args: Any) -> int:
     s = scn.load(args.scenario, args.set or [])
     repeats = args.repeats
     paper = s.name == "paper"
+    build = describe()
     print(f"canarm bench: scenario {s.name}, {s.timing.duration_s:g} s at {s.timing.rate_hz:g} Hz, "
-          f"median of {repeats} runs", file=sys.stderr)
+          f"median of {repeats} runs; {build}", file=sys.stderr)
     # Interleaved, so that a busy spell on the machine hits each figure and its reference alike.
     full_runs, bare_runs, computes, ratios = [], [], [], []
     for _ in range(repeats):
@@ -162,6 +168,7 @@ def run(args: Any) -> int:
     n_nodes = sum(len(b.nodes) for b in s.bus.buses) or len(s.bus.nodes)
     floor_us = statistics.median(python_can_floor(20_000, s.bus.tpdo2_every, n_nodes) for _ in range(repeats))
     results = {
+        "build": build,
         "lockstep": full,
         "lockstep_no_outputs": bare,
         "outputs_cost": outputs_cost,
