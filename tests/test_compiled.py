@@ -45,14 +45,16 @@ def test_the_installed_canarm_writes_the_sources_bytes(tmp_path: Path) -> None:
     if where.returncode != 0:
         pytest.skip(f"canarm is not installed in this interpreter: {where.stderr.strip().splitlines()[-1:]}")
     installed_file, build = where.stdout.strip().splitlines()
-    if Path(installed_file).resolve().is_relative_to(ROOT):
+    if Path(installed_file).resolve() == (ROOT / "canarm" / "__init__.py").resolve():
         pytest.skip("an editable install: the installed canarm is this checkout (pure Python)")
     overrides = ["timing.duration_s=2"]
     got = _installed(tmp_path, "import sys; from pathlib import Path; from canarm import scenario as s; "
                                "from canarm.run.lockstep import run_lockstep; "
+                               "Path('installed').mkdir(); "
                                f"r = run_lockstep(s.load('paper', {overrides!r}), Path('installed')); "
                                "sys.exit(r.status != 'completed')")
     assert got.returncode == 0, got.stderr[-2000:]
+    (tmp_path / "source").mkdir()
     r = run_lockstep(scn.load(str(ROOT / "scenarios" / "paper.yaml"), overrides), tmp_path / "source")
     assert r.status == "completed"
     for name in ("trace.csv", "bus.log"):
