@@ -15,8 +15,10 @@ import concurrent.futures as cf
 import itertools
 import multiprocessing
 import multiprocessing.context
+import multiprocessing.forkserver
 import os
 import signal
+from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from ..interrupt import StopFlag
@@ -71,8 +73,29 @@ def _process_context() -> multiprocessing.context.BaseContext:
     if "forkserver" in multiprocessing.get_all_start_methods():
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["canarm.sweep.engines", "canarm.run.lockstep", "canarm.run.report"])
+        _start_forkserver_importing_this_canarm()
         return ctx
     return multiprocessing.get_context("spawn")
+
+
+def _start_forkserver_importing_this_canarm() -> None:
+    """The forkserver is ``python -c ...`` in this process's working directory, so it puts that
+    directory first on its path (Python 3.11 ignores the parent's path there): started from a
+    checkout, it would import the checkout's pure-Python canarm while this process runs an
+    installed, compiled one (`canarm.compiled`), and every point would run at the slower speed.
+    When canarm does not come from the working directory, the server starts with
+    PYTHONSAFEPATH (no working directory on its path), so it imports what this process did."""
+    if Path(__file__).resolve().parents[2] == Path.cwd().resolve():
+        return  # canarm is the working directory's own (a checkout's tests, an editable install)
+    old = os.environ.get("PYTHONSAFEPATH")
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        multiprocessing.forkserver.ensure_running()
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONSAFEPATH", None)
+        else:
+            os.environ["PYTHONSAFEPATH"] = old
 
 
 def run_processes(tasks: Sequence[Task], workers: int, stop: StopFlag | None = None) -> Iterator[dict]:
