@@ -18,7 +18,8 @@ import pytest
 
 from canarm.cli import main
 from canarm.hil.buses import log_channel
-from test_realtime import IN_PRIVATE_NET, ROOT, TOLERANT, _cli, _converged_directionally, needs_netns
+from test_realtime import (IN_PRIVATE_NET, ROOT, TOLERANT, _cli, _converged_directionally, _one_line_exit_2,
+                           needs_netns)
 
 TWO_BUSES = ["--set", "bus.buses=[{channel: can0, nodes: [1]}, {channel: can1, nodes: [2]}]"]
 GROUPS = ["239.74.163.2", "239.74.163.3"]  # one IPv4 group per bus, inside the private namespace only
@@ -129,14 +130,6 @@ def test_fault_injection_on_two_buses_in_real_time(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------- user errors
-def _one_line_exit_2(capsys: pytest.CaptureFixture, argv: list[str], *needles: str) -> None:
-    assert main(argv) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1, err
-    for n in needles:
-        assert n in err, err
-
-
 def test_channel_with_several_buses_is_one_channel_per_bus(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     for cmd in (["run", "--realtime"], ["control"], ["sim"]):
         _one_line_exit_2(capsys, [*cmd, "--interface", "udp_multicast", "--channel", GROUPS[0], *TWO_BUSES,
