@@ -157,10 +157,7 @@ class CanMaster:
             self.foreign.sent(arbitration_id, data)
         self.sent += 1
         key = (kind, len(data))
-        try:
-            self._tx[key] += 1
-        except KeyError:
-            self._tx[key] = 1
+        self._tx[key] = self._tx.get(key, 0) + 1
         if self.listener is not None:
             self.listener.on_message_received(msg)
 
@@ -183,12 +180,7 @@ class CanMaster:
 
     def write(self, torques_Nm: Sequence[float], controlwords: Sequence[int], timestamp: float) -> list[int]:
         """The command RPDO(s) of every joint; returns the raw per-mille torques actually sent."""
-        raws = []
-        for t, limit, to_permille in zip(torques_Nm, self.max_torques_Nm, self._to_permille):
-            # clamp_torque, inline (every cycle, every joint)
-            if t != t:  # NaN: never put it on the wire
-                t = 0.0
-            raws.append(to_permille(limit if t > limit else -limit if t < -limit else t))
+        raws = [self.clamp_torque(t, j) for j, t in enumerate(torques_Nm)]
         send = self._send
         for layout, cw, raw in zip(self._rpdo_out, controlwords, raws):
             for kind, cob, pack, simple, template, cw_i, tq_i in layout:
@@ -230,7 +222,7 @@ class CanMaster:
         cid = msg.arbitration_id
         if msg.is_error_frame:
             self.error_frames += 1
-            self._count_rx(("error_frame", 0))
+            self._rx["error_frame", 0] = self._rx.get(("error_frame", 0), 0) + 1
             if self.listener is not None:
                 if self.channel_name is not None:
                     msg.channel = self.channel_name
@@ -286,18 +278,12 @@ class CanMaster:
             self.rx_errors[type(exc).__name__] += 1
             kind = "invalid"
         key = (kind, len(msg.data))
-        try:
-            self._rx[key] += 1
-        except KeyError:
-            self._rx[key] = 1
+        self._rx[key] = self._rx.get(key, 0) + 1
         if self.listener is not None:
             if self.channel_name is not None:
                 msg.channel = self.channel_name
             msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
             self.listener.on_message_received(msg)
-
-    def _count_rx(self, key: tuple[str, int]) -> None:
-        self._rx[key] = self._rx.get(key, 0) + 1
 
     @property
     def tx(self) -> Counter:

@@ -439,12 +439,7 @@ class DriveSimulator:
             if d.nmt is _OPERATIONAL:
                 d.latch(elapsed_s)
         if first:
-            # the next period's actuator noise (_next_noise, inline but for a new block)
-            if self._noise_i < len(self._noise_block):
-                self._noise = self._noise_block[self._noise_i]
-                self._noise_i += 1
-            else:
-                self._next_noise()
+            self._next_noise()
             if self._has_limits:
                 self._check_limits(timestamp)
         self._transmit(timestamp, bus)

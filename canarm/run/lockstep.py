@@ -90,20 +90,12 @@ def run_lockstep(
     read_by_master = [0] * len(channels)
     pairs_io = list(zip(nodes, masters))
 
-    node0, master0 = pairs_io[0]
-
     def cycle() -> None:
         t = clock.now = loop.c * period
         for inj in injectors:
             inj.pump(t)
         loop.sync(t)
-        if exact and not several:  # one bus: the same steps without the per-bus lists
-            node0.poll(count=master0.sent - read_by_sim[0])
-            read_by_sim[0] = master0.sent
-            sim.tick(t)
-            master0.poll(count=node0.tx - read_by_master[0])
-            read_by_master[0] = node0.tx
-        elif exact:
+        if exact:
             for i, (node, m) in enumerate(pairs_io):
                 node.poll(count=m.sent - read_by_sim[i])
                 read_by_sim[i] = m.sent

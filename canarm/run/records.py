@@ -113,6 +113,6 @@ class Records:
         k, n, p = self.rows, n_joints, n_parameters
         table = np.frombuffer(self.flat, dtype=float)[: k * (1 + 2 * p + 3 * n)].reshape(k, 1 + 2 * p + 3 * n)
         cols = np.cumsum([0, 1, p, n, n, n, p])
-        t, est, err, pos, tau, true = (table[:, a:b].copy() for a, b in zip(cols[:-1], cols[1:]))
-        r.t_s = t[:, 0].copy()
+        _, est, err, pos, tau, true = (table[:, a:b].copy() for a, b in zip(cols[:-1], cols[1:]))
+        r.t_s = table[:, 0].copy()
         r.estimates, r.error_rad, r.position_rad, r.torque_Nm, r.true_parameters = est, err, pos, tau, true
