@@ -19,7 +19,7 @@ from protocol.od import SUPPORTED_MODES, DriveDefaults, build_dictionary
 from protocol.scaling import DriveScaling
 
 from .cia402 import PowerStateMachine
-from .comm import MODE, MODE_DISPLAY, TARGET_TORQUE, DriveComm, RpdoSlot
+from .comm import CONTROLWORD, MODE, MODE_DISPLAY, TARGET_TORQUE, DriveComm, RpdoSlot
 
 __all__ = ["Drive", "DriveConfig", "ER_GENERIC", "ER_COMMUNICATION", "ER_PROFILE", "POWERED",
            "ABORT_NONE", "ABORT_FAULT", "ABORT_DISABLE_VOLTAGE", "ABORT_QUICK_STOP", "ERROR_BEHAVIOUR"]
@@ -86,7 +86,11 @@ class Drive:
     defaults: DriveDefaults | None = None
     power: PowerStateMachine = field(default_factory=PowerStateMachine)
     nmt: NmtState = NmtState.BOOTUP
-    pending: tuple[RpdoSlot, tuple[int, ...]] | None = None  # the latched synchronous RPDO
+    # one receive buffer per synchronous RPDO (by number): the last frame of each since the
+    # last SYNC; all of them apply at the SYNC (CANopenNode 301/CO_PDO.c CANrxData per RPDO)
+    pending: dict[int, tuple[RpdoSlot, tuple[int, ...]]] = field(default_factory=dict)
+    sdo_pending: bool = False  # an SDO write of a synchronous RPDO's object waits for the SYNC
+    limited: bool = False  # the last torque was clamped to 0x6072 (statusword bit 11)
     active_torque_raw: int = 0
     active_torque_Nm: float = 0.0
     last_rpdo_s: float | None = None
@@ -95,6 +99,8 @@ class Drive:
     next_heartbeat_s: float = 0.0
     last_emcy_s: float = -math.inf
     master_heartbeat_s: float | None = None  # consumer heartbeat: armed by the first one
+    errors: dict[int, int] = field(default_factory=dict)  # active errors: EMCY code -> 0x1001 bits
+    rx_length_error: bool = False  # an RPDO of the wrong length came last (EMCY 0x8210 / 0x8220)
     comm: DriveComm = field(init=False)
     values: dict = field(init=False, repr=False)
 
@@ -135,7 +141,11 @@ class Drive:
 
     def set_torque_raw(self, raw: int) -> None:
         lim = self._max_raw
-        raw = lim if raw > lim else -lim if raw < -lim else raw
+        if raw > lim or raw < -lim:  # CiA 402 statusword bit 11 "internal limit active"
+            raw = lim if raw > 0 else -lim
+            self.limited = True
+        else:
+            self.limited = False
         self.active_torque_raw = raw
         self.active_torque_Nm = raw * self._Nm_per_raw
 
@@ -153,22 +163,38 @@ class Drive:
         if slot.controlword_at is not None:
             self.power.command(raw[slot.controlword_at])
 
+    def apply_sdo(self, index: int | None = None) -> None:
+        """An SDO write of 0x6040 / 0x6060 / 0x6071 (``index``; None: all of them, at SYNC)
+        takes effect as its RPDO would: 0x6061 follows 0x6060 (the SDO rules refuse an
+        unsupported mode), the controlword goes to the state machine; the target torque is
+        read at the next SYNC.  Applying one controlword twice changes nothing (no CiA 402
+        command leads out of the state it leads to; fault reset acts on a rising edge)."""
+        values = self.comm.values
+        if index is None or index == 0x6060:
+            values[MODE_DISPLAY] = values[MODE]
+        if index is None or index == 0x6040:
+            self.power.command(values[CONTROLWORD])  # type: ignore[arg-type]
+
     def latch(self, elapsed_s: float) -> None:
-        """SYNC: the latched RPDO becomes active (synchronous RPDO semantics)."""
+        """SYNC: every synchronous RPDO received since the last SYNC becomes active, in RPDO
+        order (CANopenNode ``CO_RPDO_process`` per RPDO at SYNC)."""
         pending = self.pending
         values = self.comm.values
-        raw = self.active_torque_raw
-        if pending is not None:
-            self.pending = None
-            slot, received = pending
-            if slot.carries_mode:
-                self.apply_rpdo(slot, received)
-            else:  # the cyclic case, inline: values into the dictionary, the controlword applied
-                for key, value in zip(slot.objects, received):
-                    values[key] = value
-                if slot.controlword_at is not None:
-                    self.power.command(received[slot.controlword_at])
-            raw = values[TARGET_TORQUE]  # type: ignore[assignment]
+        if pending:
+            for slot, received in (pending.values() if len(pending) == 1 else
+                                   [pending[k] for k in sorted(pending)]):
+                if slot.carries_mode:
+                    self.apply_rpdo(slot, received)
+                else:  # the cyclic case, inline: values into the dictionary, the controlword applied
+                    for key, value in zip(slot.objects, received):
+                        values[key] = value
+                    if slot.controlword_at is not None:
+                        self.power.command(received[slot.controlword_at])
+            pending.clear()
+        if self.sdo_pending:
+            self.sdo_pending = False
+            self.apply_sdo()
+        raw = values[TARGET_TORQUE]  # cyclic synchronous torque follows 0x6071 at every SYNC
         state = self.power.state
         if state is PowerState.OPERATION_ENABLED:
             if values[MODE_DISPLAY] != MODE_CST:

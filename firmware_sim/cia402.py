@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Final
+from typing import Callable, Final
 
 from protocol.cia402 import CW_FAULT_RESET, Command, PowerState, decode_command, statusword_for
 
@@ -57,6 +57,8 @@ class PowerStateMachine:
 
     state: PowerState = PowerState.SWITCH_ON_DISABLED  # transitions 0-1 happen at power-up
     _last_controlword: int = field(default=0, repr=False)
+    #: called after transition 15 (fault reset): the drive clears its error (EMCY 0x0000)
+    on_fault_reset: Callable[[], None] | None = field(default=None, repr=False, compare=False)
 
     def command(self, controlword: int) -> int | None:
         """Apply a received controlword; returns the transition number taken, if any."""
@@ -68,6 +70,8 @@ class PowerStateMachine:
         if step is None:
             return None
         self.state = step[0]
+        if step[1] == 15 and self.on_fault_reset is not None:
+            self.on_fault_reset()
         return step[1]
 
     def fault(self) -> None:

@@ -49,6 +49,8 @@ POSITION: Final = (0x6064, 0)
 VELOCITY: Final = (0x606C, 0)
 TORQUE_ACTUAL: Final = (0x6077, 0)
 ERROR_CODE: Final = (0x603F, 0)
+#: the device-profile objects :meth:`DriveComm.compile` reads (with the whole 0x1000 area)
+_COMPILED_FROM: Final = frozenset({0x6072, 0x6076, 0x608F})
 
 
 @dataclass
@@ -77,6 +79,8 @@ class TpdoSlot:
     inhibit_s: float
     event_s: float
     carries_statusword: bool
+    start: int = 0  # SYNC start value 0x18xx:06 in use (0: none, or 0x1019 = 0)
+    started: int | None = None  # with a start value: the SYNC count it started at
     last_data: bytes | None = None
     last_sent_s: float = float("-inf")
     next_event_s: float = float("inf")
@@ -87,6 +91,10 @@ class TpdoSlot:
 
     def frame(self, values: dict) -> bytes:
         return self.pack(*self.get(values))
+
+    def config(self) -> tuple:
+        """What an SDO write can change about this TPDO; an unrelated write keeps its timers."""
+        return (self.cob_id, self.codec.entries, self.transmission, self.inhibit_s, self.event_s, self.start)
 
 
 def _getter(codec: PdoCodec) -> Callable[[dict], tuple]:
@@ -119,7 +127,7 @@ class DriveComm:
     consumer: tuple[int, float] | None = field(init=False)
     sync_cob_id: int = field(init=False)
     sync_period_s: float = field(init=False)
-    emcy_cob_id: int = field(init=False)
+    emcy_cob_id: int | None = field(init=False)
     _last_statusword: object = field(init=False, default=None)
 
     def __post_init__(self) -> None:
@@ -133,13 +141,15 @@ class DriveComm:
         return self.objects.values
 
     def _written(self, index: int, sub: int) -> None:
-        self.compile()
+        if index < 0x2000 or index in _COMPILED_FROM:  # a process value changes no table
+            self.compile()
         if self.on_change is not None:
             self.on_change(index, sub)
 
     def compile(self) -> None:
         """Derive the cyclic path's tables from the values in force."""
         v = self.objects.values
+        overflow = int(v.get((0x1019, 0), 0))
         self.rpdos = {}
         for k in range(PDO_COUNT):
             cob = int(v[(RPDO_COMM + k, 1)])
@@ -160,16 +170,24 @@ class DriveComm:
             codec = self._codec(self.objects.tpdo_maps()[k], receive=False)
             if codec is None:
                 continue
-            slot = TpdoSlot(k + 1, cob & 0x7FF, codec, _getter(codec), int(v[(TPDO_COMM + k, 2)]),
+            ttype = int(v[(TPDO_COMM + k, 2)])
+            # 0x18xx:06 counts only for a cyclic TPDO on a SYNC with a counter (CO_TPDO_process)
+            start = int(v.get((TPDO_COMM + k, 6), 0)) if 1 <= ttype <= 240 and overflow else 0
+            slot = TpdoSlot(k + 1, cob & 0x7FF, codec, _getter(codec), ttype,
                             int(v.get((TPDO_COMM + k, 3), 0)) * 100e-6, int(v.get((TPDO_COMM + k, 5), 0)) / 1e3,
-                            STATUSWORD in codec.objects)
+                            STATUSWORD in codec.objects, start)
             prev = old.get(k + 1)
-            if prev is not None and prev.codec.entries == codec.entries:
+            if prev is not None and prev.config() == slot.config():
+                # an unrelated write: the TPDO runs on as it was (CANopenNode resets a TPDO's
+                # timers only on a write of its own 0x18xx:02 / :03 / :05)
+                slot = prev
+            elif prev is not None and prev.codec.entries == codec.entries:
                 slot.last_data, slot.last_sent_s = prev.last_data, prev.last_sent_s
             self.tpdos.append(slot)
         # the SYNC path's plan as plain tuples: (n, COB-ID, pack, get, carries statusword, slot)
         self._sync_plan = [(t.transmission, t.cob_id, t.pack, t.get, t.carries_statusword, t)
-                           for t in self.tpdos if t.transmission <= 240]
+                           for t in self.tpdos if t.transmission <= 240 and not t.start]
+        self._start_slots = [t for t in self.tpdos if t.start]
         self._event_slots = [t for t in self.tpdos if t.transmission > 240]
         rated_mNm = int(v[(0x6076, 0)])
         increments, revolutions = int(v[(0x608F, 1)]), int(v[(0x608F, 2)])
@@ -181,7 +199,9 @@ class DriveComm:
         self.consumer = ((hb >> 16) & 0x7F, (hb & 0xFFFF) / 1e3) if hb & 0xFFFF and (hb >> 16) & 0x7F else None
         self.sync_cob_id = int(v[(0x1005, 0)]) & 0x7FF
         self.sync_period_s = int(v[(0x1006, 0)]) * 1e-6
-        self.emcy_cob_id = int(v[(0x1014, 0)]) & 0x7FF
+        emcy = int(v[(0x1014, 0)])
+        # bit 31 set, or CAN-ID 0: no EMCY producer (CANopenNode OD_write_1014)
+        self.emcy_cob_id = None if emcy & PDO_NOT_VALID or not emcy & 0x7FF else emcy & 0x7FF
 
     def _codec(self, entries: tuple[int, ...], *, receive: bool) -> PdoCodec | None:
         # the SDO rules never let an invalid mapping be enabled; a dictionary whose defaults
@@ -202,8 +222,15 @@ class DriveComm:
         self._last_statusword = None
         self.compile()
 
-    def sync_frames(self, sync_count: int, t_s: float) -> list[tuple[int, bytes]]:
-        """The TPDOs due at this SYNC (the ``sync_count``-th since the drives started)."""
+    def restart(self) -> None:
+        """Entering operational: a TPDO with a SYNC start value waits for it again
+        (CANopenNode resets ``syncCounter`` outside operational)."""
+        for slot in self._start_slots:
+            slot.started = None
+
+    def sync_frames(self, sync_count: int, t_s: float, counter: int = 0) -> list[tuple[int, bytes]]:
+        """The TPDOs due at this SYNC (the ``sync_count``-th since the drives started;
+        ``counter``: the SYNC's own counter, for the start values 0x18xx:06)."""
         values = self.objects.values
         sw = values[STATUSWORD]
         changed = sw != self._last_statusword
@@ -222,11 +249,30 @@ class DriveComm:
             out.append((cob, data))
             if carries_sw:
                 self._last_statusword = sw
+        if self._start_slots:
+            out += self._started_frames(sync_count, counter, changed, values)
         if self._event_slots:
             for slot in self._event_slots:
                 frame = self._event_frame(slot, values, t_s)
                 if frame is not None:
                     out.append(frame)
+        return out
+
+    def _started_frames(self, sync_count: int, counter: int, changed: bool, values: dict) -> list[tuple[int, bytes]]:
+        """Cyclic TPDOs with a SYNC start value: the first at the SYNC whose counter is the
+        start value, then every n-th SYNC (CANopenNode ``CO_TPDO_process``)."""
+        out = []
+        for slot in self._start_slots:
+            if slot.started is None:
+                if counter != slot.start:
+                    continue
+                slot.started = sync_count
+            elif not ((sync_count - slot.started) % slot.transmission == 0 or
+                      (changed and slot.carries_statusword)):
+                continue
+            out.append((slot.cob_id, slot.frame(values)))
+            if slot.carries_statusword:
+                self._last_statusword = values[STATUSWORD]
         return out
 
     def timer_frames(self, t_s: float) -> list[tuple[int, bytes]]:

@@ -45,7 +45,7 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from protocol import frames as pf
-from protocol.cia402 import MODE_CST, SW_DRIVE_FOLLOWS_COMMAND, ErrorCode, PowerState
+from protocol.cia402 import MODE_CST, SW_DRIVE_FOLLOWS_COMMAND, SW_INTERNAL_LIMIT_ACTIVE, ErrorCode, PowerState
 from protocol.errors import FrameLengthError, ProtocolError
 from protocol.frames import Function, NmtCommand, NmtState
 from protocol.od import DriveDefaults
@@ -60,6 +60,12 @@ from .plant import ArmPlant
 from .watchdog import WatchdogPolicy
 
 _OPERATIONAL = NmtState.OPERATIONAL  # read every cycle: one global instead of an attribute chain
+#: the states in which a node sends EMCY (CANopenNode CO_EM_process: pre-operational or operational)
+_EMCY_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
+#: objects an RPDO may carry that an SDO write applies as that RPDO would
+_RPDO_OBJECTS = frozenset({0x6040, 0x6060, 0x6071})
+#: device-profile objects that rescale or re-time the drive (with the whole 0x1000 area)
+_RESCALING = frozenset({0x6072, 0x6076, 0x608F})
 
 
 class FirmwareSimError(Exception):
@@ -154,6 +160,10 @@ class DriveSimulator:
         self._has_limits = config.max_velocity_radps is not None or any(x is not None for x in config.position_limits_rad)
         for d in self.drives:
             d.comm.on_change = lambda index, sub, d=d: self._changed(d, index, sub)
+            d.comm.objects.on_read = lambda d=d: self._refresh(d)
+            d.power.on_fault_reset = lambda d=d: self._fault_reset(d)
+        self._now = 0.0  # the time of the frame being handled (an SDO write or RPDO acting at once)
+        self._sync_error = False  # a malformed SYNC came last: its EMCY is cleared by a good one
         self._route()
         # Several buses: which drives each bus carries (precomputed: this runs per SYNC).
         bus_nodes = [list(b) for b in buses] if buses else [list(nodes)]
@@ -179,23 +189,27 @@ class DriveSimulator:
     def _route(self) -> None:
         """The receive table from every drive's dictionary in force: RPDO COB-IDs to (drive,
         slot), SDO requests to drives, the master heartbeats each drive consumes."""
-        self._by_rpdo: dict[int, tuple[Drive, RpdoSlot]] = {}
+        # a PDO is a broadcast: every drive whose valid RPDO has this COB-ID receives it
+        by_rpdo: dict[int, list[tuple[Drive, RpdoSlot]]] = {}
         self._by_sdo = {SDO_RX_BASE + d.node: d for d in self.drives}
         self._consumers: dict[int, list[Drive]] = {}
         for d in self.drives:
             for cob, slot in d.comm.rpdos.items():
-                self._by_rpdo[cob] = (d, slot)
+                by_rpdo.setdefault(cob, []).append((d, slot))
             if d.comm.consumer is not None:
                 self._consumers.setdefault(0x700 + d.comm.consumer[0], []).append(d)
+        self._by_rpdo = {cob: tuple(route) for cob, route in by_rpdo.items()}
         self._sync_ids = {d.comm.sync_cob_id for d in self.drives}
         self._sync_counter_overflow = self.drives[0].comm.values[(0x1019, 0)] if self.drives else 240
         self._event_tpdos = any(t.transmission >= 254 for d in self.drives for t in d.comm.tpdos)
 
     def _changed(self, d: Drive, index: int, sub: int) -> None:
         """An SDO write was accepted: the drive follows its dictionary from now on."""
-        if index == 0x6060:  # 0x6061 follows within the cycle (here: at once)
-            d.comm.values[MODE_DISPLAY] = d.comm.values[MODE]
+        if index in _RPDO_OBJECTS:
+            self._written_as_rpdo(d, index)
             return
+        if index >= 0x2000 and index not in _RESCALING:
+            return  # a reaction code, the controlword's neighbours: read when they act
         self._route()
         d.rescale()
         if index == 0x1017:  # a new producer time restarts the heartbeat timer (CO_NMT_Heartbeat.c)
@@ -203,14 +217,82 @@ class DriveSimulator:
         if index == 0x1016:
             d.master_heartbeat_s = None  # re-armed by the next heartbeat
 
+    def _written_as_rpdo(self, d: Drive, index: int) -> None:
+        """An SDO write of 0x6040, 0x6060 or 0x6071 acts as the RPDO that carries it would.
+
+        In operational, where a valid synchronous RPDO maps the object, it acts at the next
+        SYNC with that RPDO's data (CiA 301: a synchronous RPDO's data is actuated at the
+        next SYNC).  Anywhere else it acts at once: where an event-driven RPDO maps it, as
+        that RPDO would; where no RPDO maps it, or outside operational (no PDO runs there),
+        as CANopenNode writes the OD variable at once and the CiA 402 application reads it
+        in its next pass, independent of the NMT state.  A target torque is read at the next
+        SYNC in every case: cyclic synchronous torque acts on SYNC."""
+        if d.nmt is _OPERATIONAL:
+            key = (index, 0)
+            for slot in d.comm.rpdos.values():
+                if slot.synchronous and key in slot.objects:
+                    d.sdo_pending = True
+                    return
+        d.apply_sdo(index)
+
+    def _refresh(self, d: Drive) -> None:
+        """The process values of drive ``d`` as a TPDO built now would carry them (before an
+        SDO read of one: the cycle writes them only when it builds a TPDO)."""
+        j = self.drives.index(d)
+        q, qd = self.plant.position, self.plant.velocity
+        self._process_values(d, float(q[j]), float(qd[j]))
+
+    def _process_values(self, d: Drive, x: float, v: float) -> None:
+        values = d.values
+        sc = d.scaling
+        # A multi-turn counter wraps at i32, as an encoder's does; velocity saturates.
+        values[POSITION] = sc.rad_to_counts_wrapping(x)
+        values[VELOCITY] = sc.radps_to_velocity_saturating(v)
+        sw = _STATUSWORD[d.power.state]
+        if values[MODE_DISPLAY] != MODE_CST:
+            sw &= ~SW_DRIVE_FOLLOWS_COMMAND  # the cyclic target torque is not followed
+        if d.limited:
+            sw |= SW_INTERNAL_LIMIT_ACTIVE  # CiA 402 bit 11: the torque is clamped to 0x6072
+        values[STATUSWORD] = sw
+        values[TORQUE_ACTUAL] = d.active_torque_raw
+        values[ERROR_CODE] = d.error_code
+
     # ------------------------------------------------------------------ helpers
     def _event(self, t_s: float, node: int | None, kind: str, detail: str) -> None:
         self.events.append({"t_s": t_s, "source": "drive", "node": node, "kind": kind, "detail": detail})
 
     def _emcy(self, d: Drive, code: int, register: int, t_s: float) -> None:
+        """Error ``code`` of drive ``d`` is active: 0x1001 from every active error with bit 0
+        (generic) set (CiA 301 7.5.2.2), the error at the top of 0x1003, and an EMCY."""
+        d.errors[code] = register | ER_GENERIC
+        self._send_emcy(d, code, t_s)
+        values = d.comm.values
+        n = min(8, int(values[(0x1003, 0)]) + 1)  # newest at sub 1 (CiA 301 7.5.2.4)
+        for i in range(n, 1, -1):
+            values[(0x1003, i)] = values[(0x1003, i - 1)]
+        values[(0x1003, 1)] = code | values[(0x1001, 0)] << 16  # type: ignore[operator]
+        values[(0x1003, 0)] = n
+
+    def _clear_error(self, d: Drive, code: int, t_s: float) -> None:
+        """Error ``code`` of drive ``d`` is gone: 0x1001 from the errors still active, and the
+        error-reset EMCY 0x0000 (CANopenNode ``CO_error`` with setError false)."""
+        if d.errors.pop(code, None) is not None:
+            self._send_emcy(d, ErrorCode.NO_ERROR, t_s)
+
+    def _send_emcy(self, d: Drive, code: int, t_s: float) -> None:
+        register = 0
+        for bits in d.errors.values():
+            register |= bits
         d.comm.values[(0x1001, 0)] = register
-        if self.send is not None:
-            self.send(d.comm.emcy_cob_id, pf.encode_emcy(pf.Emcy(d.node, code, register, bytes(5))), t_s)
+        cob = d.comm.emcy_cob_id
+        # EMCY only in pre-operational and operational (CANopenNode CO_EM_process), not in
+        # STOPPED, and not with the producer disabled (0x1014 bit 31)
+        if self.send is not None and cob is not None and d.nmt in _EMCY_STATES:
+            self.send(cob, pf.encode_emcy(pf.Emcy(d.node, code, register, bytes(5))), t_s)
+
+    def _fault_reset(self, d: Drive) -> None:
+        """Transition 15: the fault is acknowledged; its error is no longer active."""
+        self._clear_error(d, d.error_code, self._now)
 
     def _heartbeat(self, d: Drive, t_s: float) -> None:
         if self.send is not None:
@@ -221,7 +303,7 @@ class DriveSimulator:
         if d.power.state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
             return  # latched: the first fault stays the reported one until a fault reset
         self.advance_to(t_s)  # the arm felt the old torque up to now, not one instant more
-        d.error_code, d.error_register = code, register
+        d.error_code, d.error_register = code, register | ER_GENERIC
         d.power.state = PowerState.FAULT_REACTION_ACTIVE
         d.comm.values[(0x603F, 0)] = code
         if not d.comm.values[(0x605E, 0)]:
@@ -267,16 +349,33 @@ class DriveSimulator:
         if target is not None and d.nmt is NmtState.OPERATIONAL:
             d.nmt = target
             self._event(t_s, d.node, "nmt_state", f"OPERATIONAL -> {target.name} (0x1029 error behaviour)")
+            if target is NmtState.STOPPED:
+                d.sdo.reset()
+                d.master_heartbeat_s = None
+            if d.heartbeat_s > 0.0:  # a heartbeat on the state change, as _state_changed
+                self._heartbeat(d, t_s)
+                d.next_heartbeat_s = t_s + d.heartbeat_s
 
     def _nmt(self, msg: pf.Nmt, t_s: float, bus: int = 0) -> None:
         on_bus = self._bus_drives[bus]  # NMT addresses the nodes of its bus
         targets = on_bus if msg.node == 0 else [d for d in on_bus if d.node == msg.node]
         for d in targets:
             before = d.nmt
+            # CiA 402 (IEC 61800-7-201, 0x6007 abort connection option code): the reaction
+            # is for bus-off, heartbeat or life guarding lost, "NMT stopped state entered",
+            # reset application and reset communication -- not for entering pre-operational
+            # (the power stage keeps doing what its controlword says; no RPDO updates it)
+            if msg.command is NmtCommand.STOP or msg.command is NmtCommand.RESET_COMMUNICATION:
+                if d.powered and before is not NmtState.STOPPED:
+                    self.abort_connection(d, t_s, f"NMT {msg.command.name.lower().replace('_', ' ')} while powered")
             if msg.command is NmtCommand.START:
                 d.nmt = NmtState.OPERATIONAL
+                if before is not NmtState.OPERATIONAL:
+                    d.comm.restart()
             elif msg.command is NmtCommand.STOP:
                 d.nmt = NmtState.STOPPED
+                d.sdo.reset()  # no abort frame: nothing but the heartbeat leaves a stopped node
+                d.master_heartbeat_s = None  # the consumer heartbeat is not watched in STOPPED
             elif msg.command is NmtCommand.ENTER_PRE_OPERATIONAL:
                 d.nmt = NmtState.PRE_OPERATIONAL
             else:  # reset node / reset communication: the node reboots
@@ -290,13 +389,23 @@ class DriveSimulator:
                 d.comm.reset(communication_only=msg.command is not NmtCommand.RESET_NODE)
                 d.rescale()
                 self._route()
-                d.pending = None
+                d.pending.clear()
+                d.sdo_pending = False
                 d.last_rpdo_s = None
+                d.errors.clear()  # the EMCY object starts again (0x1001, 0x1003 reset above)
+                d.rx_length_error = False
                 self._boot(d, t_s)
-            if before is NmtState.OPERATIONAL and d.nmt is not NmtState.OPERATIONAL and d.powered:
-                self.abort_connection(d, t_s, "left NMT operational while powered")
+                continue  # the boot-up message is its heartbeat
             if d.nmt is not before:
-                self._event(t_s, d.node, "nmt_state", f"{before.name} -> {d.nmt.name}")
+                self._state_changed(d, before, t_s)
+
+    def _state_changed(self, d: Drive, before: NmtState, t_s: float) -> None:
+        """A new NMT state: recorded, and the heartbeat sent at once with its timer restarted
+        (CANopenNode ``CO_NMT_process``: a heartbeat on every change of the operating state)."""
+        self._event(t_s, d.node, "nmt_state", f"{before.name} -> {d.nmt.name}")
+        if d.heartbeat_s > 0.0:
+            self._heartbeat(d, t_s)
+            d.next_heartbeat_s = t_s + d.heartbeat_s
 
     # ------------------------------------------------------------------ receive path
     def handle(self, arbitration_id: int, data: bytes, timestamp: float, elapsed_s: float | None = None,
@@ -307,21 +416,25 @@ class DriveSimulator:
             self.rx_error_frames += 1
             return
         route = self._by_rpdo.get(arbitration_id)
-        drive = None
-        try:
-            if route is not None:
-                drive, slot = route
-                if drive.nmt is NmtState.OPERATIONAL:
-                    if len(data) != slot.length:
-                        raise FrameLengthError(f"RPDO{slot.number} of node {drive.node}: expected "
-                                               f"{slot.length} data bytes, got {len(data)}")
-                    raw = slot.unpack(data)
-                    if slot.synchronous:
-                        drive.pending = (slot, raw)
+        if route is not None:
+            for drive, slot in route:  # a PDO is a broadcast: every consumer gets it
+                if drive.nmt is _OPERATIONAL:
+                    if len(data) != slot.length or drive.rx_length_error:
+                        frame = self._rpdo_length(drive, slot, data, timestamp, bus)
+                        if frame is None:
+                            continue  # too short: not processed
+                        raw = slot.unpack(frame)
+                    else:
+                        raw = slot.unpack(data)
+                    if slot.synchronous:  # its own buffer: the last frame before the SYNC acts
+                        drive.pending[slot.number] = (slot, raw)
                     else:  # event-driven RPDO (254/255): acts at once
+                        self._now = timestamp
                         drive.apply_rpdo(slot, raw)
                     drive.last_rpdo_s = timestamp  # only a valid RPDO feeds the deadline
-                return
+            return
+        drive = None
+        try:
             if arbitration_id in self._sync_ids:
                 # 0x1019 = 0: SYNC carries no counter and has 0 bytes, else 1 (CiA 301, CO_SYNC.c)
                 if self._sync_counter_overflow:
@@ -338,9 +451,15 @@ class DriveSimulator:
                     self._sdo(sdo, data, timestamp)
                 elif arbitration_id in self._consumers:
                     for d in self._consumers[arbitration_id]:
-                        d.master_heartbeat_s = timestamp
+                        if d.nmt is not NmtState.STOPPED:  # watched in pre-operational and operational
+                            d.master_heartbeat_s = timestamp
+                            if ErrorCode.HEARTBEAT in d.errors:  # the master is back
+                                self._clear_error(d, ErrorCode.HEARTBEAT, timestamp)
                 return  # anything else is not for these drives (other nodes' PDOs, EMCY)
         except ProtocolError as exc:
+            if arbitration_id == Function.NMT:
+                self.rx_errors += 1  # a malformed or unknown NMT command is ignored, silently
+                return
             self._malformed(drive, arbitration_id, exc, timestamp, bus)
             return
         # Outside the try: only the decoding of a received frame is the sender's fault.
@@ -349,11 +468,35 @@ class DriveSimulator:
         else:
             self._nmt(nmt, timestamp, bus)
 
+    def _rpdo_length(self, d: Drive, slot: RpdoSlot, data: bytes, t_s: float, bus: int) -> bytes | None:
+        """An RPDO whose length is not its mapping's, or the first right one after such: as
+        CANopenNode ``CO_PDO_receive`` / ``CO_RPDO_process``, a longer one is processed from
+        its first bytes with EMCY 0x8220, a shorter one is not processed (EMCY 0x8210);
+        each EMCY once, until an RPDO of the right length clears it (EMCY 0x0000)."""
+        n = len(data)
+        if n == slot.length:
+            d.rx_length_error = False
+            self._clear_error(d, ErrorCode.PDO_LENGTH, t_s)
+            self._clear_error(d, ErrorCode.PDO_LENGTH_EXCEEDED, t_s)
+            return data
+        d.rx_length_error = True
+        code = ErrorCode.PDO_LENGTH if n < slot.length else ErrorCode.PDO_LENGTH_EXCEEDED
+        detail = f"RPDO{slot.number} of node {d.node}: expected {slot.length} data bytes, got {n}"
+        if n < slot.length:
+            self.rx_errors += 1
+            self._event(t_s, d.node, "malformed_frame", detail)
+        if code not in d.errors:
+            if n > slot.length:
+                self._event(t_s, d.node, "rpdo_too_long", detail + " (the first ones used)")
+            self._emcy(d, code, ER_COMMUNICATION, t_s)
+        return None if n < slot.length else bytes(data[:slot.length])
+
     def _sdo(self, d: Drive, data: bytes, t_s: float) -> None:
         """An SDO request: answered at once, in pre-operational and operational only."""
         self.sdo_requests += 1
         if d.nmt is not NmtState.PRE_OPERATIONAL and d.nmt is not NmtState.OPERATIONAL:
             return
+        self._now = t_s
         response = d.comm.sdo.handle(data, t_s)
         if response is not None and self.send is not None:
             self.send(SDO_TX_BASE + d.node, response, t_s)
@@ -362,7 +505,8 @@ class DriveSimulator:
                    bus: int = 0) -> None:
         """A malformed frame never reaches the drive's logic: it is counted and reported."""
         self.rx_errors += 1
-        code = ErrorCode.SYNC_LENGTH if arbitration_id == Function.SYNC else ErrorCode.PDO_LENGTH
+        code = ErrorCode.SYNC_LENGTH  # the only frame decoded here (an SDO request never raises)
+        self._sync_error = True
         for d in [drive] if drive is not None else [self.drives[j] for j in self._bus_joints[bus]]:
             self._event(t_s, d.node, "malformed_frame", str(exc))
             if t_s - d.last_emcy_s >= self.config.emcy_inhibit_s:
@@ -433,7 +577,11 @@ class DriveSimulator:
             self.sync_count += 1
         self._bus_syncs[bus] += 1
         self.last_sync_counter = counter
-        self.last_sync_s = timestamp
+        self.last_sync_s = self._now = timestamp
+        if self._sync_error:
+            self._sync_error = False
+            for d in drives:
+                self._clear_error(d, ErrorCode.SYNC_LENGTH, timestamp)
         self.advance_to(timestamp)
         for d in drives:
             if d.nmt is _OPERATIONAL:
@@ -473,15 +621,16 @@ class DriveSimulator:
                 abort = d.sdo.check_timeout(t_s)
                 if abort is not None and send is not None:
                     send(SDO_TX_BASE + d.node, abort, t_s)
-            if d.nmt is not operational:
-                continue
-            if self._event_tpdos and send is not None:
-                for cob, data in d.comm.timer_frames(t_s):
-                    send(cob, data, t_s)
-            if d.master_heartbeat_s is not None:
+            if d.master_heartbeat_s is not None:  # armed only outside STOPPED (see handle)
                 consumer = d.comm.consumer
                 if consumer is not None and t_s - d.master_heartbeat_s > consumer[1] + 1e-9:
                     self._heartbeat_lost(d, t_s, t_s - d.master_heartbeat_s, consumer)
+            if d.nmt is not operational:
+                continue
+            if self._event_tpdos and send is not None:
+                self._refresh(d)  # an event-driven TPDO carries the values of now
+                for cob, data in d.comm.timer_frames(t_s):
+                    send(cob, data, t_s)
             if d.power.state not in POWERED:
                 continue
             deadline = d.rpdo_deadline_s
@@ -519,8 +668,8 @@ class DriveSimulator:
         self._event(t_s, d.node, "heartbeat_lost", detail)
         if d.powered:
             self.abort_connection(d, t_s, detail)
-        if d.power.state is not PowerState.FAULT:  # a fault sent its own EMCY
-            self._emcy(d, ErrorCode.HEARTBEAT, ER_COMMUNICATION | ER_GENERIC, t_s)
+        # its own error (a fault of the 0x6007 reaction is another), reset when the master is back
+        self._emcy(d, ErrorCode.HEARTBEAT, ER_COMMUNICATION | ER_GENERIC, t_s)
         self._communication_error(d, t_s)
 
     def stop(self, t_s: float) -> None:
@@ -547,21 +696,13 @@ class DriveSimulator:
             q, qd = [q[j] for j in joints], [qd[j] for j in joints]
         count = self._bus_syncs[bus]
         due: list[list[tuple[int, bytes]]] = []
+        counter = self.last_sync_counter
+        process_values = self._process_values
         for d, x, v in zip(drives, q, qd):
             if d.nmt is not _OPERATIONAL:
                 continue
-            values = d.values
-            sc = d.scaling
-            # A multi-turn counter wraps at i32, as an encoder's does; velocity saturates.
-            values[POSITION] = sc.rad_to_counts_wrapping(x)
-            values[VELOCITY] = sc.radps_to_velocity_saturating(v)
-            sw = _STATUSWORD[d.power.state]
-            if values[MODE_DISPLAY] != MODE_CST:
-                sw &= ~SW_DRIVE_FOLLOWS_COMMAND  # the cyclic target torque is not followed
-            values[STATUSWORD] = sw
-            values[TORQUE_ACTUAL] = d.active_torque_raw
-            values[ERROR_CODE] = d.error_code
-            due.append(d.comm.sync_frames(count, timestamp))
+            process_values(d, x, v)
+            due.append(d.comm.sync_frames(count, timestamp, counter))
         # the first TPDO of every drive, then the second, ...: the order of today's wire
         more = False
         for frames in due:

@@ -19,13 +19,21 @@ Rules and where they come from:
   only while sub0 = 0 (0x06010000); sub0 above 8 or more than 8 bytes (0x06040042); an
   entry that names no mappable object (0x06040041); sub0 = n > 0 with nothing mapped
   (0x06090030);
+- the SYNC and EMCY objects as CANopenNode's ``OD_write_1005`` (``CO_SYNC.c``),
+  ``OD_write_1019`` and ``OD_write_1014`` (``CO_Emergency.c``): bits 11..30 (0x1014) or
+  11..31 (0x1005: this drive is no SYNC producer) must be zero, no restricted CAN-ID, the
+  EMCY CAN-ID cannot change while the producer is enabled -- 0x06090030; 0x1019 = 1 or
+  above 240 is 0x06090030, and 0x1019 changes only while 0x1006 = 0 (0x08000022);
 - the device-state rules of canarm's drive (a vendor's choice, as on real drives):
   scaling and timing objects (0x1006, 0x6076, 0x608F, 0x60C2) cannot change while the
-  power stage is on (0x08000022); an object that a valid RPDO carries cannot be written by
-  SDO while the node is operational, because the cyclic master owns it (0x08000021);
-  0x1010 "store parameters" is refused (0x08000020): a simulated drive has no
-  non-volatile memory, its power-on values are the scenario's;
-- value sets: 0x6060 accepts only 0 and 10 (0x06090030); 0x1003:0 accepts only 0.
+  power stage is on (0x08000022); 0x1010 "store parameters" is refused (0x08000020): a
+  simulated drive has no non-volatile memory, its power-on values are the scenario's;
+- an object a valid RPDO carries can be written by SDO at any time, as in CANopenNode
+  (its OD variable is written at once); the drive applies it as that RPDO would
+  (``firmware_sim.drive``);
+- value sets: 0x6060 accepts only 0 and 10 (0x06090030); 0x1003:0 accepts only 0, which
+  clears the error history; 0x1003:n above the number of errors answers 0x08000024 (no
+  data), as CANopenNode's ``OD_read_1003``.
 """
 
 from __future__ import annotations
@@ -42,7 +50,10 @@ from protocol.od import (
 from protocol.pdo import PdoMappingError, compile_pdo, struct_code
 from protocol.sdo import SdoAbortCode
 
-__all__ = ["SdoAbort", "DriveObjects", "restricted_can_id"]
+__all__ = ["SdoAbort", "DriveObjects", "restricted_can_id", "PROCESS_VALUES"]
+
+#: The objects the drive's cycle keeps current (refreshed before an SDO read of them).
+PROCESS_VALUES: Final = frozenset({0x603F, 0x6041, 0x6064, 0x606C, 0x6077})
 
 Value = int | float | str | bytes
 
@@ -88,6 +99,7 @@ class DriveObjects:
                  operational: Callable[[], bool] = lambda: False,
                  on_write: Callable[[int, int], None] | None = None) -> None:
         self.od = od
+        self.on_read: Callable[[], None] | None = None  # before a process value is read
         self.powered = powered
         self.operational = operational
         self.on_write = on_write
@@ -95,6 +107,8 @@ class DriveObjects:
         self._vars: dict[tuple[int, int], ODVariable] = {}
         self._indexes: set[int] = set()
         for obj in od.values():
+            if obj.index < 0x20:  # the dummy data types ([DummyUsage]): mappable, not objects
+                continue
             self._indexes.add(obj.index)
             members = [obj] if isinstance(obj, ODVariable) else list(obj.values())
             for var in members:
@@ -144,6 +158,10 @@ class DriveObjects:
         var = self.variable(index, sub)
         if not var.readable:
             raise SdoAbort(SdoAbortCode.WRITE_ONLY, index, sub)
+        if index in PROCESS_VALUES and self.on_read is not None:
+            self.on_read()  # what a TPDO built now would carry
+        elif index == 0x1003 and sub > int(self.values[(0x1003, 0)]):
+            raise SdoAbort(SdoAbortCode.NO_DATA, index, sub, f"{self.values[(0x1003, 0)]} errors in the history")
         value = self.values[(index, sub)]
         if var.data_type in (dt.VISIBLE_STRING, dt.UNICODE_STRING):
             return str(value).encode("utf-16-le" if var.data_type == dt.UNICODE_STRING else "ascii")
@@ -205,8 +223,9 @@ class DriveObjects:
             raise SdoAbort(SdoAbortCode.VALUE_RANGE, index, sub, "only 0 (clear) may be written")
         if index in _POWERED_LOCKED and self.powered():
             raise SdoAbort(SdoAbortCode.DEVICE_STATE, index, sub, "power stage is on")
-        if self.operational() and self._rpdo_carries(index, sub):
-            raise SdoAbort(SdoAbortCode.LOCAL_CONTROL, index, sub, "a valid RPDO carries this object")
+        if index in (0x1005, 0x1014, 0x1019):
+            self._sync_emcy_rules(index, sub, int(value))  # type: ignore[arg-type]
+            return
         pdo = _pdo_of(index)
         if pdo is None:
             return
@@ -217,13 +236,32 @@ class DriveObjects:
         else:
             self._map_rules(kind, k, index, sub, value)
 
-    def _rpdo_carries(self, index: int, sub: int) -> bool:
-        for k in range(PDO_COUNT):
-            if self.pdo_valid(RPDO_COMM + k):
-                for entry in self._mapping(RPDO_MAP + k):
-                    if entry >> 16 == index and (entry >> 8) & 0xFF == sub:
-                        return True
-        return False
+    def _sync_emcy_rules(self, index: int, sub: int, value: int) -> None:
+        # CANopenNode 301/CO_SYNC.c OD_write_1005 / OD_write_1019, 301/CO_Emergency.c OD_write_1014
+        why = ""
+        if index == 0x1019:
+            if value == 1 or value > 240:
+                why = f"{value}: the counter overflow value is 0 or 2..240"
+            elif int(self.values[(0x1006, 0)]) != 0:
+                raise SdoAbort(SdoAbortCode.DEVICE_STATE, index, sub, "set 0x1006 to 0 first")
+        elif index == 0x1005:
+            if value & 0xFFFF_F800:
+                why = "bits 11..31 must be zero (this drive is no SYNC producer)"
+            elif restricted_can_id(value & 0x7FF):
+                why = f"CAN-ID 0x{value & 0x7FF:03X} is reserved"
+        else:
+            can_id = value & 0x7FF
+            enabled = not value & PDO_NOT_VALID and can_id != 0
+            current = int(self.values[(0x1014, 0)])
+            was_enabled = not current & PDO_NOT_VALID and current & 0x7FF != 0
+            if value & 0x7FFF_F800:
+                why = "bits 11..30 must be zero"
+            elif restricted_can_id(can_id):
+                why = f"CAN-ID 0x{can_id:03X} is reserved"
+            elif enabled and was_enabled and can_id != current & 0x7FF:
+                why = "disable EMCY (bit 31) before changing its CAN-ID"
+        if why:
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE, index, sub, why)
 
     def _comm_rules(self, kind: str, k: int, index: int, sub: int, value: int) -> None:
         # CANopenNode 301/CO_PDO.c OD_write_14xx / OD_write_18xx

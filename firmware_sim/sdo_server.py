@@ -62,6 +62,12 @@ class SdoServer:
         """A segmented transfer is in progress."""
         return self._transfer is not None
 
+    def reset(self) -> None:
+        """Drop the transfer in progress without an answer (NMT stopped: CANopenNode's
+        ``CO_SDOserver_process`` resets its state machine outside pre-operational and
+        operational, and sends nothing)."""
+        self._transfer = None
+
     def _abort(self, index: int, sub: int, code: SdoAbortCode) -> bytes:
         self._transfer = None
         self.aborts_sent += 1

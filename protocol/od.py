@@ -196,6 +196,16 @@ def build_dictionary(node: int, defaults: DriveDefaults = DriveDefaults()) -> Ob
     I8, I16, I32 = dt.INTEGER8, dt.INTEGER16, dt.INTEGER32
     add = od.add_object
 
+    # ---------------------------------------------------------------- dummy mapping
+    # The data types a PDO mapping may name as a dummy entry (pad bytes), as python-canopen
+    # models an EDS's [DummyUsage]: the EDS export writes DummyNNNN=1 for these, and
+    # protocol.pdo accepts a dummy entry only of a type present here, at its own length.
+    # BOOLEAN (0x0001) is left out: a 1-bit entry is not a whole number of bytes.
+    for code in (dt.INTEGER8, dt.INTEGER16, dt.INTEGER32, dt.UNSIGNED8, dt.UNSIGNED16, dt.UNSIGNED32):
+        dummy = ODVariable(f"Dummy{code:04d}", code, 0)  # exactly as python-canopen's import_od makes it
+        dummy.data_type, dummy.access_type = code, "const"
+        add(dummy)
+
     # ---------------------------------------------------------------- CiA 301 communication
     add(_var("Device type", 0x1000, 0, U32, "const", DEVICE_TYPE))
     add(_var("Error register", 0x1001, 0, U8, "ro", 0, mappable=True))

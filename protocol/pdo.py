@@ -13,7 +13,9 @@ The mapping rules are CANopenNode's (``301/CO_PDO.c``, ``PDOconfigMap`` and
 - the object must be PDO-mappable in that direction -- writable for an RPDO, readable for
   a TPDO -- and the length a whole number of bytes (0x06040041);
 - the mapped objects together fit in 8 bytes, and there are at most 8 of them (0x06040042);
-- index < 0x20 with sub 0 is a dummy entry ("skip / pad these bytes").
+- index < 0x20 with sub 0 is a dummy entry ("skip / pad these bytes"), accepted for the
+  data types the dictionary lists as dummies (its EDS's ``[DummyUsage]``, python-canopen's
+  ``DummyNNNN`` variables) at that type's length.
 
 canarm maps only whole objects (an entry's length equals its type's); CANopenNode also
 allows a shorter length that truncates, which no CiA 402 drive we know of uses.
@@ -92,6 +94,10 @@ class PdoCodec:
         return self.codec.unpack(data)
 
 
+def _dummies(od: ObjectDictionary) -> str:
+    return ", ".join(f"0x{i:04X}" for i in range(1, 0x20) if isinstance(od.get(i), ODVariable))
+
+
 def compile_pdo(od: ObjectDictionary, entries: Iterable[int], *, receive: bool) -> PdoCodec:
     """The codec of a PDO whose mapping is ``entries`` (raw 0x16xx/0x1Axx values).
 
@@ -110,6 +116,13 @@ def compile_pdo(od: ObjectDictionary, entries: Iterable[int], *, receive: bool) 
         if bits > 8 * PDO_MAX_BYTES:
             raise PdoMappingError(SdoAbortCode.MAP_LENGTH, f"0x{index:04X}:{sub}: {bits} bits exceed a PDO")
         if index < 0x20 and sub == 0:  # dummy entry: pad bytes (CO_PDO.c PDOconfigMap)
+            dummy = od.get(index)
+            size = struct.calcsize("<" + (struct_code(dummy.data_type) or "")) * 8 \
+                if isinstance(dummy, ODVariable) and dummy.data_type is not None else 0
+            if not size or size != bits:
+                raise PdoMappingError(SdoAbortCode.NOT_MAPPABLE,
+                                      f"dummy 0x{index:04X} as {bits} bits: the dummies are "
+                                      f"{_dummies(od) or 'none'} ([DummyUsage])")
             fmt.append(f"{bits // 8}x")
             continue
         var = dictionary_variable(od, index, sub)

@@ -286,7 +286,7 @@ def test_frames_for_others_are_ignored():
     rig.sync()
     for cob, data in ((0x183, bytes(8)), (0x081, bytes(8)), (0x000, b"\x02\x03"), (0x203, b"\x0f\x00\x00\x00")):
         rig.sim.handle(cob, data, 0.0)
-    assert rig.sim.rx_errors == 0 and all(d.pending is None for d in rig.sim.drives)
+    assert rig.sim.rx_errors == 0 and not any(d.pending for d in rig.sim.drives)
 
 
 def test_a_state_beyond_the_wire_range_is_not_a_received_error():

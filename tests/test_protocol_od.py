@@ -179,8 +179,8 @@ def test_other_mappings_compile() -> None:
     rp = compile_pdo(OD, [map_entry(0x6040, 0, 16), map_entry(0x6060, 0, 8), map_entry(0x6071, 0, 16)],
                      receive=True)
     assert rp.length == 5 and rp.pack(0x0F, 10, -5) == bytes([0x0F, 0, 10, 0xFB, 0xFF])
-    tp = compile_pdo(OD, [map_entry(0x6041, 0, 16), map_entry(0x0005, 0, 16), map_entry(0x6064, 0, 32)],
-                     receive=False)  # a dummy entry pads two bytes
+    tp = compile_pdo(OD, [map_entry(0x6041, 0, 16), map_entry(0x0006, 0, 16), map_entry(0x6064, 0, 32)],
+                     receive=False)  # a dummy entry (UNSIGNED16) pads two bytes
     assert tp.objects == ((0x6041, 0), (0x6064, 0)) and tp.pack(0x237, -1) == bytes.fromhex("37020000ffffffff")
     assert tp.unpack(bytes.fromhex("3702abcd01000000")) == (0x237, 1)
 

@@ -73,7 +73,7 @@ def test_boot_up_then_pdos_only_in_operational() -> None:
     d = Drives()
     assert [(cid, data) for cid, data, _ in d.sent] == [(0x701, b"\x00"), (0x702, b"\x00")]  # boot-up
     d.cycle(ControlCommand.SHUTDOWN)
-    assert not d.frames(0x180) and all(x.pending is None for x in d.sim.drives)  # pre-operational: no PDOs
+    assert not d.frames(0x180) and not any(x.pending for x in d.sim.drives)  # pre-operational: no PDOs
     d.nmt(NmtCommand.START)
     d.cycle(ControlCommand.SHUTDOWN)
     assert len(d.frames(0x180)) == 2 and d.sim.states == [PowerState.READY_TO_SWITCH_ON] * 2
@@ -89,7 +89,8 @@ def test_heartbeat_producer_period() -> None:
     for _ in range(100):
         d.cycle()
     beats = [t for cid, data, t in d.sent if cid == 0x701 and data == bytes([NmtState.OPERATIONAL])]
-    assert len(beats) == 5 and all(b - a == pytest.approx(0.02) for a, b in zip(beats, beats[1:]))
+    # one at once on the NMT change (CANopenNode CO_NMT_process), then every 20 ms from it
+    assert len(beats) == 6 and beats[0] == 0.0 and all(b - a == pytest.approx(0.02) for a, b in zip(beats, beats[1:]))
 
 
 def test_reset_node_reboots_and_clears_the_fault() -> None:
@@ -102,10 +103,14 @@ def test_reset_node_reboots_and_clears_the_fault() -> None:
     assert d.sent[-1][:2] == (0x701, b"\x00")  # boot-up again
 
 
-def test_leaving_operational_while_powered_is_a_fault_with_emcy() -> None:
+def test_stopped_while_powered_is_a_fault_with_emcy() -> None:
+    """CiA 402 0x6007 = 1: "NMT stopped state entered" is a fault; entering pre-operational is
+    not among the 0x6007 events, so the drives stay enabled there."""
     d = Drives()
     d.enable()
     d.nmt(NmtCommand.ENTER_PRE_OPERATIONAL)
+    assert d.sim.states == [PowerState.OPERATION_ENABLED] * 2 and not d.frames(0x080)
+    d.nmt(NmtCommand.STOP)
     assert d.sim.states == [PowerState.FAULT] * 2
     codes = [pf.decode_emcy(cid - 0x80, data).error_code for cid, data, _ in d.frames(0x080) if cid != 0x080]
     assert codes == [ErrorCode.COMMUNICATION] * 2

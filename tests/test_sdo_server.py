@@ -251,9 +251,9 @@ def test_device_state_rules() -> None:
     powered = True
     assert _abort_code(write(0x6076, 0, struct.pack("<I", 6000))) == A.DEVICE_STATE
     assert _abort_code(write(0x608F, 1, struct.pack("<I", 4096))) == A.DEVICE_STATE
-    operational = True  # RPDO1 carries the controlword and the target torque
-    assert _abort_code(write(0x6040, 0, struct.pack("<H", 15))) == A.LOCAL_CONTROL
-    assert _abort_code(write(0x6071, 0, struct.pack("<h", 5))) == A.LOCAL_CONTROL
+    operational = True  # RPDO1 carries them: SDO writes them as CANopenNode does, at any time
+    assert ps.decode_response(write(0x6040, 0, struct.pack("<H", 15))) == ps.DownloadResponse(0x6040, 0)
+    assert ps.decode_response(write(0x6071, 0, struct.pack("<h", 5))) == ps.DownloadResponse(0x6071, 0)
     assert ps.decode_response(write(0x6060, 0, bytes([10]))) == ps.DownloadResponse(0x6060, 0)
     assert objects[(0x6076, 0)] == 5000
 
