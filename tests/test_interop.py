@@ -164,8 +164,8 @@ def _fuzz(rng: random.Random) -> tuple[bytes, int | None, int]:
         return rng.randbytes(rng.choice((0, 3, 7))), None, node  # not 8 bytes: ignored
     if kind == 11:
         return down(0x6060, 0, bytes([rng.randrange(1, 10)])), A.VALUE_RANGE, node  # unsupported modes
-    if kind == 12:  # the controlword belongs to RPDO1 while operational
-        return down(0x6040, 0, struct.pack("<H", rng.randrange(0x10000))), A.LOCAL_CONTROL, node
+    if kind == 12:  # accepted (0: no abort); it acts at the next SYNC, where RPDO1's own controlword wins
+        return down(0x6040, 0, struct.pack("<H", rng.randrange(0x10000))), 0, node
     return down(0x6076, 0, struct.pack("<I", rng.randrange(1, 10**6))), A.DEVICE_STATE, node  # scaling, powered
 
 
@@ -202,6 +202,8 @@ def test_10000_fuzzed_sdo_requests_during_a_run(monkeypatch: pytest.MonkeyPatch)
         got = None if response is None else sdo.decode_response(response)
         if expected is None:
             ok = got is None
+        elif expected == 0:
+            ok = isinstance(got, sdo.DownloadResponse)
         else:
             ok = isinstance(got, sdo.Abort) and got.code == expected
         if not ok:
