@@ -47,7 +47,6 @@ class DriveConfig:
     max_torque_rate_Nm_per_s: float | None = None
     position_limits_rad: tuple[tuple[float, float] | None, ...] = ()
     max_velocity_radps: float | None = None
-    emcy_inhibit_s: float = 0.01  # at most one malformed-frame EMCY per node per inhibit time
     watchdogs: str = "enforce"  # or "record": an expiry is an event, not a fault (watchdog.py)
 
     @classmethod
@@ -97,7 +96,6 @@ class Drive:
     error_code: int = 0
     error_register: int = 0
     next_heartbeat_s: float = 0.0
-    last_emcy_s: float = -math.inf
     master_heartbeat_s: float | None = None  # consumer heartbeat: armed by the first one
     errors: dict[int, int] = field(default_factory=dict)  # active errors: EMCY code -> 0x1001 bits
     rx_length_error: bool = False  # an RPDO of the wrong length came last (EMCY 0x8210 / 0x8220)

@@ -8,12 +8,14 @@ codes 0x605A / 0x605E / 0x6007 / 0x1029, and its mode of operation: torque only 
 (which follows 0x6060 within one cycle) is 10, cyclic synchronous torque.
 
 Cyclic synchronous torque semantics, as a CST drive implements them: a synchronous RPDO
-received between two SYNCs is only latched; on SYNC the drive
+received between two SYNCs is only buffered (one buffer per RPDO, the last frame of each);
+on SYNC the drive
 
 1. advances the arm over the time since it last did so, under the torque that was active
    (plus the paper's random perturbation at the actuator output),
-2. applies the latched controlword to its state machine and makes the latched target torque
-   active (rate-limited, saturated; zero unless the power stage is on),
+2. applies every buffered RPDO in RPDO order (and a controlword written by SDO since, where a
+   synchronous RPDO carries it) and makes the target torque 0x6071 active (rate-limited,
+   saturated to 0x6072 with statusword bit 11; zero unless the power stage is on),
 3. checks its position and velocity limits, samples the encoder and sends its TPDOs (by
    their transmission types; by default TPDO1 every SYNC and TPDO2 every N-th SYNC or when
    its statusword changed).
@@ -32,8 +34,11 @@ off).  A joint whose power stage is off is held by its holding brake.
 
 One node's state and its SYNC step (`Drive`, `DriveConfig`) live in `firmware_sim.axis`.
 
-One module on purpose, a little over 500 lines: the simulator of all nodes on their buses and
-its frame dispatch, which share the per-bus tables; one node's state is in `firmware_sim.axis`.
+One module on purpose, about 700 lines: the simulator of all nodes on their buses, its frame
+dispatch and the CiA 301 services around the cycle (NMT edges, EMCY and the error objects),
+which share the per-bus tables and each node's state; one node's state is in
+`firmware_sim.axis`.  How the drive behaves as a CiA 301 / 402 device, item by item with its
+CANopenNode or CiA source, is docs/canopen-behaviour.md.
 """
 
 from __future__ import annotations
@@ -509,8 +514,7 @@ class DriveSimulator:
         self._sync_error = True
         for d in [drive] if drive is not None else [self.drives[j] for j in self._bus_joints[bus]]:
             self._event(t_s, d.node, "malformed_frame", str(exc))
-            if t_s - d.last_emcy_s >= self.config.emcy_inhibit_s:
-                d.last_emcy_s = t_s
+            if code not in d.errors:  # once, until a good SYNC clears it (CANopenNode CO_errorReport)
                 self._emcy(d, code, ER_COMMUNICATION, t_s)
 
     # ------------------------------------------------------------------ physics

@@ -59,8 +59,9 @@ def _master(group: str, eds: str) -> dict:
         # downloads: the SYNC period this master produces, a wider RPDO deadline (its RPDO
         # timer thread is not locked to SYNC), and TPDO2 at every SYNC (BaseNode402 waits
         # 0.2 s for a statusword TPDO)
-        node.sdo[0x1006].raw = round(SYNC_PERIOD_S * 1e6)
+        node.sdo[0x1006].raw = 0  # 0x1019 changes only while 0x1006 = 0 (CiA 301, CANopenNode)
         node.sdo[0x1019].raw = 0  # python-canopen's SYNC carries no counter
+        node.sdo[0x1006].raw = round(SYNC_PERIOD_S * 1e6)
         node.sdo[0x1400][5].raw = 500
         node.setup_402_state_machine()  # reads every PDO's configuration over SDO
         node.tpdo[2].trans_type = 1
