@@ -247,6 +247,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_eds_parser(sub)
 
+    from .analyze.command import add_parser as add_analyze_parser
+
+    add_analyze_parser(sub)
+
     p = sub.add_parser("bench", help="speed figures as ratios measured in one run (lockstep speed, floors)")
     _scenario_args(p)
     p.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (default 3)")
