@@ -173,6 +173,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-cpu", type=int, metavar="N", help="CPU for the drive simulator (default: the first)")
     p.add_argument("--ready-timeout", type=float, default=20.0, metavar="S",
                    help="seconds the drive process may take to start (default 20; a slow VM needs more)")
+    p.add_argument("--mcap", action="store_true", help="also write run.mcap for Foxglove / PlotJuggler (needs the "
+                   "mcap extra)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("sim", help="run the simulated drives alone on a bus, for a controller in another process")

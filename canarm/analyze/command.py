@@ -30,6 +30,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--bitrate", type=int, metavar="B", help="bit/s for the load (default: the scenario's, else 1 Mbit/s)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of SCENARIO (repeatable)")
     p.add_argument("--mcap", action="store_true", help="also write run.mcap (raw frames and decoded channels)")
+    p.add_argument("--cycles", action="store_true", help="also write cycles.csv: per SYNC cycle and node, the "
+                   "TPDO latencies and the RPDO slack")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress lines and no summary")
     p.set_defaults(func=_cmd)
@@ -57,8 +59,14 @@ def analyze(args: argparse.Namespace) -> int:
     capture = open_capture(args.capture, progress=not args.quiet)
     mapping = Mapping(scenario, eds)
     period_ns = round(1e9 / scenario.timing.rate_hz) if scenario is not None else None
-    a = Analysis(capture, mapping, period_ns, "the scenario's timing.rate_hz" if period_ns else None)
-    a.run()
+    out = out_dir(args.out, f"analyze-{Path(args.capture).name}") if args.cycles else None
+    cycles = open(out / "cycles.csv", "w") if out is not None else None
+    try:
+        a = Analysis(capture, mapping, period_ns, "the scenario's timing.rate_hz" if period_ns else None, cycles)
+        a.run()
+    finally:
+        if cycles is not None:
+            cycles.close()
     if capture.frames == 0:
         why = f"; {capture.problems.bad_lines} line(s) could not be read" if capture.problems.bad_lines else ""
         print(f"canarm analyze: {capture.path}: the capture has no CAN frames{why}", file=sys.stderr)
@@ -70,9 +78,10 @@ def analyze(args: argparse.Namespace) -> int:
     else:
         bitrate, bitrate_from = float(DEFAULT_BITRATE), "the default (1 Mbit/s; give --bitrate)"
     report = build_report(a, bitrate, bitrate_from, args.scenario, args.eds)
-    out = out_dir(args.out, f"analyze-{Path(args.capture).name}")
+    if out is None:
+        out = out_dir(args.out, f"analyze-{Path(args.capture).name}")
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-    files = [out / "report.json"]
+    files = [out / "report.json", *([out / "cycles.csv"] if args.cycles else [])]
     if not args.no_plots:
         from .plots import write_plots
 

@@ -112,11 +112,19 @@ class BusState:
     nmt_commands: list[dict[str, Any]] = field(default_factory=list)
 
 
+#: t_sync_s on the capture's own clock; the latencies in µs, empty where there was none.
+CYCLES_HEADER: Final = "bus,cycle,t_sync_s,node,first_tpdo_us,last_tpdo_us,last_tpdo1_us,rpdo_slack_us\n"
+
+
 class Analysis:
     """Everything measured of one capture; `feed` it chunks, then read its buses."""
 
     def __init__(self, capture: Capture, mapping: Mapping, period_ns: int | None = None,
-                 period_source: str | None = None) -> None:
+                 period_source: str | None = None, cycles: Any = None) -> None:
+        """``cycles``: a text file for cycles.csv (one row per cycle and node: `CYCLES_HEADER`), or None."""
+        self.cycles = cycles
+        if cycles is not None:
+            cycles.write(CYCLES_HEADER)
         self.capture = capture
         self.mapping = mapping
         self.period_ns = period_ns
@@ -320,11 +328,10 @@ class Analysis:
             if d.size:
                 b.sync_interval.add(d)
                 if b.period_ns is None:
+                    # (not 0x1006 written in the capture: a master may SYNC before it writes it,
+                    # and the figures must not depend on where a chunk ends)
                     if self.period_ns is not None:
                         b.period_ns, b.period_source = self.period_ns, self.period_source
-                    elif self.mapping.sync_period_us is not None:
-                        b.period_ns = int(round(self.mapping.sync_period_us[0] * 1e3))
-                        b.period_source = "0x1006 written in the capture"
                     else:  # the median of the first SYNCs, to the microsecond
                         b.period_ns = int(round(float(np.median(d)) / 1e3) * 1000)
                         b.period_source = "the capture's median SYNC interval"
@@ -367,6 +374,8 @@ class Analysis:
         node = b.pdo_node[pc].astype(np.int64)
         tx = np.isin(b.kinds[pc], _TPDO_KINDS)
         lat = pt - st[ci]
+        if self.cycles is not None:
+            self._cycle_rows(b, st, end_t, pt, pc, ci, node, tx, lat, first_cycle)
         # TPDOs: first and last per (cycle, node)
         if tx.any():
             tci, tn, tl = ci[tx], node[tx], lat[tx]
@@ -447,3 +456,30 @@ class Analysis:
                 both, i1, ir = np.intersect1d(u1, ur, return_indices=True)
                 d = last_r[ir] - last_t1[i1]
                 b.command_latency.add(_ns(d[d > 0]))
+
+    def _cycle_rows(self, b: BusState, st: np.ndarray, end_t: np.ndarray, pt: np.ndarray, pc: np.ndarray,
+                    ci: np.ndarray, node: np.ndarray, tx: np.ndarray, lat: np.ndarray, first_cycle: int) -> None:
+        """cycles.csv rows of this chunk: per (cycle, node) the first and last TPDO and the
+        last TPDO1 after the SYNC, and the last RPDO's slack to the next SYNC, in µs."""
+        key = ci * 128 + node
+        keys = np.unique(key)
+        cols = np.full((keys.size, 4), np.nan)
+        t1 = tx & b.tpdo1[pc]
+        for col, sel, last, values in ((0, tx, False, lat), (1, tx, True, lat), (2, t1, True, lat),
+                                       (3, ~tx, True, None)):
+            if not sel.any():
+                continue
+            k = key[sel]
+            v = lat[sel] if values is not None else end_t[ci[sel]] - pt[sel]
+            if last:
+                u, idx = np.unique(k[::-1], return_index=True)
+                picked = v[::-1][idx]
+            else:
+                u, idx = np.unique(k, return_index=True)
+                picked = v[idx]
+            cols[np.searchsorted(keys, u), col] = picked * 1e6
+        cyc = keys // 128
+        t0 = self.capture.t0 or 0.0  # the capture's own clock, as its timestamps
+        rows = [f"{b.index},{c + first_cycle},{st[c] + t0:.6f},{n},{a:.3f},{z:.3f},{y:.3f},{x:.3f}\n"
+                for c, n, (a, z, y, x) in zip(cyc.tolist(), (keys % 128).tolist(), cols.tolist())]
+        self.cycles.write("".join(rows).replace("nan", ""))

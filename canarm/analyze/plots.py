@@ -24,7 +24,7 @@ def _figure(w: float, h: float, rows: int = 1) -> tuple[Figure, list[Any]]:
     fig = Figure(figsize=(w, h), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
-    fig.subplots_adjust(left=0.1, right=0.97, top=0.92, bottom=0.1, hspace=0.45)
+    fig.subplots_adjust(left=0.1, right=0.97, top=1 - 0.35 / h, bottom=0.55 / h, hspace=0.6)
     return fig, axes
 
 

@@ -1,10 +1,11 @@
 """Capture files as a stream of frame chunks (numpy arrays), with bad lines counted.
 
 candump ``-L`` text (which canarm's own bus.log is) is the common case, and python-can's
-`can.LogReader` builds a `can.Message` per frame through a regular expression: about
-10 µs a frame, 10 s for a million (benchmarks/analyze_throughput.py measures it).  The text
-parser here splits each line once and collects plain lists that become arrays per chunk,
-about five times faster.  Every other format (.asc, .blf, .trc, .csv, .mf4, gzip of any)
+`can.LogReader` builds a `can.Message` per frame through a regular expression: 4.5 µs a
+frame just to read (benchmarks/analyze_throughput.py measures it on the same file), nearly
+half the 10 s budget for a million frames before any statistics.  The text parser here
+splits each line once and collects plain lists that become arrays per chunk; the whole
+analysis, reading included, is about 2 µs a frame.  Every other format (.asc, .blf, .trc, .csv, .mf4, gzip of any)
 goes through `can.LogReader` itself: those formats have many dialects, python-can knows them.
 
 A garbled line is counted with its line number and skipped; a file that ends mid-stream

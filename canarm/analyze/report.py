@@ -92,6 +92,7 @@ def _bus(a: Analysis, b: BusState, bitrate: float) -> dict[str, Any]:
         "syncs": b.syncs,
         "sync_period_nominal_us": period_ns / 1e3 if period_ns else None,
         "sync_period_from": b.period_source,
+        "sync_period_written_us": a.mapping.sync_period_us[0] if a.mapping.sync_period_us else None,
         "sync_period_us": stats_dict(b.sync_interval),
         "sync_jitter_us": stats_dict(b.sync_jitter),
         "sync_gaps": b.sync_gaps,

@@ -93,6 +93,11 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
     """``canarm run --realtime`` (with_sim) and ``canarm control``."""
     if s.output.compare_baseline:
         raise UsageError("--compare-baseline runs in lockstep only")
+    mcap = getattr(args, "mcap", False)
+    if mcap:
+        from ..analyze.mcapfile import require_mcap
+
+        require_mcap()
     s = with_channels(args, s)
     realtime_checks(s)
     out = out_dir(args.out, s.name)
@@ -110,12 +115,17 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
             from ..run.plots import write_plots
 
             write_plots(out, result, None)
+    if mcap and result.cycles_done > 0:
+        from ..analyze.mcapfile import write_run_mcap
+
+        write_run_mcap(out)
     if result.status == "bringup_failed":
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
     print(summary_table(report))
     print("\n".join(summary_lines(report)))
-    files = "report.json, report.md, timing.csv, trace.csv, bus.log" + (", sim.json" if with_sim else "") + (", plots" if plots else "")
+    files = "report.json, report.md, timing.csv, trace.csv, bus.log" + (", sim.json" if with_sim else "") \
+        + (", run.mcap" if mcap else "") + (", plots" if plots else "")
     print(f"outputs: {out}/ ({files})")
     if result.status == "interrupted":
         return EXIT_INTERRUPTED

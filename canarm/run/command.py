@@ -25,6 +25,11 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
     if any(getattr(args, f, None) is not None for f in ("interface", "channel", "bitrate")) or args.bus_option:
         raise UsageError("--interface, --channel, --bitrate and --bus-option need --realtime "
                          "(lockstep runs on private in-process virtual buses)")
+    mcap = getattr(args, "mcap", False)
+    if mcap:
+        from ..analyze.mcapfile import require_mcap
+
+        require_mcap()
     out = out_dir(args.out, s.name)
     progress = None if args.quiet else sys.stderr
     with Plotter(fork=s.output.plots) as plotter:  # imports matplotlib in a child while the loop runs
@@ -36,11 +41,16 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
             baseline = run_lockstep(s, base_dir, adaptive=False, progress=progress,
                                     label=f"{s.name} (non-adaptive)", stop=args.stop)
         report = write_outputs(out, result, baseline, plotter)
+    if mcap and result.cycles_done > 0:  # from the outputs, after the run: the loop is untouched
+        from ..analyze.mcapfile import write_run_mcap
+
+        write_run_mcap(out)
     if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
     print(summary_table(report))
-    print(f"outputs: {out}/ (report.json, trace.csv, bus.log{', plots' if s.output.plots else ''})")
+    print(f"outputs: {out}/ (report.json, trace.csv, bus.log{', run.mcap' if mcap else ''}"
+          f"{', plots' if s.output.plots else ''})")
     if result.status == "interrupted" or (baseline is not None and baseline.status == "interrupted"):
         return EXIT_INTERRUPTED
     return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
