@@ -379,3 +379,50 @@ def test_plots_are_written(lockstep_run: Path, tmp_path: Path) -> None:
     assert main(["analyze", str(lockstep_run / "bus.log"), "--out", str(tmp_path / "p"), "--quiet"]) == 0
     for name in ("analyze_sync_jitter.png", "analyze_latency.png", "analyze_timeline.png"):
         assert (tmp_path / "p" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---------------------------------------------------------------------------- a foreign master
+def test_a_python_canopen_masters_session_captured_on_the_wire(tmp_path: Path) -> None:
+    """BaseNode402 (python-canopen) commissions and runs ``canarm sim``; a bystander captures
+    the wire.  The SYNC is python-canopen's timer thread at 5 ms (p402_master.SYNC_PERIOD_S):
+    its median period is within 5 % of that on a loaded host (python-can's cyclic sender keeps
+    absolute deadlines, so a stall moves single periods, not the median)."""
+    import subprocess
+    import sys
+
+    from protocol.od import DEVICE_TYPE
+    from tests.test_realtime import IN_PRIVATE_NET, _unshare_works
+
+    if not _unshare_works():
+        pytest.skip("unshare -n is not permitted here, so udp_multicast cannot be kept on this machine")
+    pytest.importorskip("msgpack")
+    root = Path(__file__).resolve().parent.parent
+    eds = tmp_path / "canarm-drive.eds"
+    assert main(["eds", "--out", str(eds)]) == 0
+    p = subprocess.run([str(IN_PRIVATE_NET), sys.executable, str(root / "tests" / "interop" / "capture_p402.py"),
+                        "239.74.163.2", str(eds), str(tmp_path)], capture_output=True, text=True, timeout=120,
+                       cwd=root)
+    assert p.returncode == 0, p.stderr[-3000:]
+    capture = tmp_path / "capture.log"
+    lines = [x for x in capture.read_text().splitlines() if x.strip()]
+    r = _analyze(capture, tmp_path / "a")
+    (b,) = r["buses"]
+    assert r["capture"]["bad_lines"] == 0 and b["frames_total"] == len(lines)
+    # canarm sim runs the paper's two drives; the master drives node 1, node 2 only beats
+    assert b["nodes"] == [1, 2]
+    assert b["per_node"]["2"]["heartbeat"]["count"] > 0 and b["per_node"]["2"]["tpdo_cycles"] == 0
+    assert b["sync_period_us"]["p50"] == pytest.approx(5000.0, rel=0.05)
+    assert b["unknown_ids"] == {} and b["length_mismatches"] == {} and b["unmapped_pdo_ids"] == {}
+    x = b["per_node"]["1"]
+    assert x["tpdo_cycles"] > 50 and x["heartbeat"]["count"] > 0
+    assert "operational" in [s["state"] for s in x["nmt_states"]]
+    s = r["sdo"]
+    assert s["undecodable_frames"] == 0 and s["transfers"] > 10
+    by = {(t["index"], t["sub"], t["direction"]): t for t in s["list"] if t["abort"] is None}
+    assert by[("0x1000", 0, "upload")]["value"] == DEVICE_TYPE
+    assert by[("0x1000", 0, "upload")]["mode"] == "expedited"
+    name = by[("0x1008", 0, "upload")]
+    assert name["mode"] == "segmented" and bytes.fromhex(name["hex"]).decode() == DEVICE_NAME
+    # python-canopen's PDO save: TPDO2 made synchronous (transmission type 1), read from the capture
+    assert by[("0x1801", 2, "download")]["value"] == 1
+    assert b["mapping"]["1"]["TPDO2"]["transmission"] == 1 and b["mapping"]["1"]["TPDO2"]["source"] == "capture"

@@ -414,3 +414,43 @@ def test_realtime_hil_on_two_socketcan_buses(vcan_buses: tuple[str, ...], hil_bu
         span = Counter(name for _, name in decoded[starts[0]:stops[-1] + 1])
         assert span["SYNC"] > 0 and span["SYNC"] - 1 <= span[f"TPDO1_node{n}"] <= span["SYNC"], (iface, dict(span))
         assert span[f"RPDO1_node{n}"] > 0, (iface, dict(span))
+
+
+# --------------------------------------------------------------------------------------------
+# (d) canarm analyze of the tier's whole candump capture (after the runs above)
+# --------------------------------------------------------------------------------------------
+
+
+def test_canarm_analyze_decodes_every_frame_of_the_capture(vcan0: str, tmp_path: Path) -> None:
+    """Every frame candump saw on vcan0, vcan1 and vcan2 during this file's tests, analysed:
+    each interface a bus, every frame read and explained (no garbled line, unknown id, PDO
+    without a mapping or frame of the wrong length), every node found on its bus."""
+    capture = _capture_path()
+    if capture is None:
+        if os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+            pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
+        pytest.skip("CANARM_CANDUMP is not set (scripts/vcan-vm sets it)")
+    from canarm.cli import main
+
+    _wait_quiet(capture)
+    frames_in = sum(1 for line in capture.read_text().splitlines() if _LINE.match(line))
+    out = tmp_path / "analyze"
+    assert main(["analyze", str(capture), "--out", str(out), "--quiet", "--no-plots"]) == 0
+    r = json.loads((out / "report.json").read_text())
+    assert r["capture"]["bad_lines"] == 0 and r["capture"]["stopped"] is None, r["capture"]
+    buses = {b["channel"]: b for b in r["buses"]}
+    assert sum(b["frames_total"] for b in buses.values()) == frames_in
+    for name, b in buses.items():
+        assert b["error_frames"] == 0, name
+        assert b["unknown_ids"] == {} and b["unknown_extended_ids"] == {}, (name, b["unknown_ids"])
+        assert b["unmapped_pdo_ids"] == {} and b["length_mismatches"] == {}, (name, b["length_mismatches"])
+    assert r["sdo"]["undecodable_frames"] == 0 and r["sdo"]["transfers"] > 0
+    # the drives on each bus (127: canarm's master, by its heartbeat)
+    assert set(NODES) <= set(buses[vcan0]["nodes"]) <= {*NODES, 127}, buses[vcan0]["nodes"]
+    if all(ch in buses for ch in BUS_CHANNELS):
+        assert 1 in buses[BUS_CHANNELS[0]]["nodes"] and 2 not in buses[BUS_CHANNELS[0]]["nodes"]
+        assert 2 in buses[BUS_CHANNELS[1]]["nodes"] and 1 not in buses[BUS_CHANNELS[1]]["nodes"]
+    for name, b in buses.items():
+        for n, x in b["per_node"].items():
+            if n != "127":
+                assert x["tpdo_cycles"] > 0 and "operational" in [s["state"] for s in x["nmt_states"]], (name, n)
