@@ -145,6 +145,29 @@ def controller_compute(s: scn.Scenario, cycles: int) -> dict[str, float]:
     return {"median_us": q(0.5), "p99_us": q(0.99), "max_us": times[-1] / 1e3}
 
 
+def analyze_cpu_us_per_frame(s: scn.Scenario, repeats: int) -> tuple[int, float]:
+    """`canarm analyze` of this scenario's lockstep bus.log (reading, statistics, report; no
+    plots): (frames, CPU µs a frame, the median of ``repeats``)."""
+    from .analyze.engine import Analysis
+    from .analyze.mapping import Mapping
+    from .analyze.reader import open_capture
+    from .analyze.report import build_report
+
+    with tempfile.TemporaryDirectory() as d:
+        r = run_lockstep(s, Path(d))
+        if r.status != "completed":
+            raise RuntimeError(f"benchmark run failed: {r.error}")
+        times, n = [], 0
+        for _ in range(repeats):
+            t0 = time.process_time()
+            a = Analysis(open_capture(Path(d) / "bus.log"), Mapping())
+            a.run()
+            build_report(a, float(s.bus.bitrate), "bench", None, None)
+            times.append(time.process_time() - t0)
+            n = a.capture.frames
+    return n, statistics.median(times) / n * 1e6
+
+
 def run(args: Any) -> int:
     s = scn.load(args.scenario, args.set or [])
     repeats = args.repeats
@@ -167,6 +190,7 @@ def run(args: Any) -> int:
     process = process_wall(args.scenario, list(args.set or []), repeats)
     n_nodes = sum(len(b.nodes) for b in s.bus.buses) or len(s.bus.nodes)
     floor_us = statistics.median(python_can_floor(20_000, s.bus.tpdo2_every, n_nodes) for _ in range(repeats))
+    analyze_frames, analyze_us = analyze_cpu_us_per_frame(s, repeats)
     results = {
         "build": build,
         "lockstep": full,
@@ -176,6 +200,7 @@ def run(args: Any) -> int:
         "cycle_over_update": cycle_over_update,
         "python_can_floor_us_per_cycle": floor_us,
         "controller_compute_us": compute,
+        "analyze_us_per_frame": analyze_us,
     }
     sim = f"{full['simulated_s']:g} s"
     target = "; target >= 25x" if paper else "; target >= 3x" if s.name == "ur5-payload" else ""
@@ -195,6 +220,8 @@ def run(args: Any) -> int:
          f"{floor_us / full['cycle_us']:.0%} of a lockstep cycle"),
         ("controller compute per cycle", f"{compute['median_us']:.1f} us median",
          f"p99 {compute['p99_us']:.1f} us, max {compute['max_us']:.1f} us"),
+        ("canarm analyze of the run's bus.log", f"{analyze_us:.2f} us/frame",
+         f"{analyze_frames:,} frames, CPU; 1 M frames in {analyze_us:.1f} s (target <= 10 s)"),
     ]
     if getattr(args, "realtime", True):
         from .hil.bench import realtime_figures

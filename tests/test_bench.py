@@ -12,7 +12,8 @@ import pytest
 from canarm.cli import main
 
 ROWS = ("lockstep speed, all outputs (canarm run)", "canarm run, whole process", "lockstep speed, no outputs",
-        "lockstep cycle", "python-can virtual-bus floor", "controller compute per cycle")
+        "lockstep cycle", "python-can virtual-bus floor", "controller compute per cycle",
+        "canarm analyze of the run's bus.log")
 
 
 def test_bench_prints_and_writes_every_acceptance_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -22,7 +23,7 @@ def test_bench_prints_and_writes_every_acceptance_figure(tmp_path: Path, capsys:
     printed = capsys.readouterr().out.splitlines()
     assert [line.split("  ")[0].strip() for line in printed] == list(ROWS)
     text = "\n".join(printed)
-    for target in ("target >= 25x", "target <= 2.0 s", "target <= 1.25x", "(target <= 4x)"):
+    for target in ("target >= 25x", "target <= 2.0 s", "target <= 1.25x", "(target <= 4x)", "(target <= 10 s)"):
         assert target in text
     r = json.loads(out.read_text())
     full, bare = r["lockstep"], r["lockstep_no_outputs"]
@@ -39,6 +40,7 @@ def test_bench_prints_and_writes_every_acceptance_figure(tmp_path: Path, capsys:
     # one repeat: the ratio is that repeat's cycle over its update median
     assert r["cycle_over_update"] == pytest.approx(full["cycle_us"] / compute["median_us"])
     assert math.isfinite(r["python_can_floor_us_per_cycle"]) and r["python_can_floor_us_per_cycle"] > 0
+    assert math.isfinite(r["analyze_us_per_frame"]) and r["analyze_us_per_frame"] > 0
 
 
 def test_bench_reports_a_failing_process_run(monkeypatch: pytest.MonkeyPatch) -> None:
