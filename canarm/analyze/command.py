@@ -10,10 +10,6 @@ from pathlib import Path
 from typing import Any
 
 from ..usage import EXIT_OK, EXIT_USAGE, UsageError, out_dir
-from .engine import Analysis
-from .mapping import Mapping
-from .reader import open_capture
-from .report import build_report, summary_lines
 
 DEFAULT_BITRATE = 1_000_000
 
@@ -42,6 +38,12 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def analyze(args: argparse.Namespace) -> int:
+    # numpy, python-can and canopen load here, not with the parser (canarm --help stays light)
+    from .engine import Analysis
+    from .mapping import Mapping
+    from .reader import open_capture
+    from .report import build_report, summary_lines
+
     if args.mcap:
         from .mcapfile import require_mcap
 

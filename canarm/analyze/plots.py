@@ -20,11 +20,11 @@ PLOT_FILES = ("analyze_sync_jitter.png", "analyze_latency.png", "analyze_timelin
 DPI = 100
 
 
-def _figure(w: float, h: float, rows: int = 1) -> tuple[Figure, list[Any]]:
+def _figure(w: float, h: float, rows: int = 1, left: float = 0.1) -> tuple[Figure, list[Any]]:
     fig = Figure(figsize=(w, h), dpi=DPI)
     FigureCanvasAgg(fig)
     axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
-    fig.subplots_adjust(left=0.1, right=0.97, top=1 - 0.35 / h, bottom=0.55 / h, hspace=0.6)
+    fig.subplots_adjust(left=left, right=0.97, top=1 - 0.35 / h, bottom=0.55 / h, hspace=0.6)
     return fig, axes
 
 
@@ -53,7 +53,7 @@ def write_plots(out: Path, a: Analysis, report: dict[str, Any]) -> list[Path]:
         ax.set_ylabel("count")
     files.append(_save(fig, out / PLOT_FILES[0]))
 
-    fig, axes = _figure(7.5, 2.8 * len(buses) + 0.6, len(buses))
+    fig, axes = _figure(7.5, 2.8 * len(buses) + 0.6, len(buses), left=0.17)
     for ax, b in zip(axes, buses):
         labels, data = [], []
         for n, s in sorted(b.nodes.items()):

@@ -179,7 +179,7 @@ def summary_lines(r: dict[str, Any]) -> list[str]:
                              f"{x['rpdo_misses']} miss(es), {x['rpdo_late']} late;")
             if hb["count"]:
                 parts.append(f"heartbeat {hb['count']} every {_us(hb['interval_ms'], 'p50')} ms "
-                             f"(expected {hb['expected_ms']} ms from {hb['expected_from']}), {hb['gaps']} gap(s);")
+                             f"(expected {hb['expected_ms']:.1f} ms, from {hb['expected_from']}), {hb['gaps']} gap(s);")
             if x["nmt_states"]:
                 parts.append(f"NMT {' -> '.join(s['state'] for s in x['nmt_states'][:6])};")
             if x["emcy_count"]:
