@@ -148,6 +148,40 @@ def test_run_mcap_reads_back_frames_joints_and_schemas(lockstep_run: Path) -> No
     assert counts["/node/1/TPDO1"] > 0 and "operation enabled" in statuses
 
 
+def _mcap_topics(path: Path) -> dict[str, list[dict]]:
+    """Every message of an MCAP file by topic, each validated against its channel's schema."""
+    from jsonschema import Draft202012Validator
+    from mcap.reader import make_reader
+
+    out: dict[str, list[dict]] = {}
+    validators: dict[int, Draft202012Validator] = {}
+    with open(path, "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            v = validators.get(schema.id)
+            if v is None:
+                v = validators[schema.id] = Draft202012Validator(json.loads(schema.data))
+            body = json.loads(message.data)
+            v.validate(body)
+            out.setdefault(channel.topic, []).append(body)
+    return out
+
+
+def test_analyze_mcap_of_a_capture_holds_its_frames_and_decoded_pdos(lockstep_run: Path, tmp_path: Path) -> None:
+    r = _analyze(lockstep_run / "bus.log", tmp_path / "a", "--mcap")
+    (b,) = r["buses"]
+    topics = _mcap_topics(tmp_path / "a" / "run.mcap")
+    assert len(topics["/can/canarm/frames"]) == b["frames_total"]
+    tpdo1 = topics["/node/1/TPDO1"]
+    assert len(tpdo1) == b["frames"]["TPDO1"] // 2
+    # the fields by the captured mapping: position (counts) and velocity, signed as 0x6064/0x606C are
+    lines = [x.split()[2] for x in (lockstep_run / "bus.log").read_text().splitlines() if " 181#" in x]
+    first = bytes.fromhex(lines[-1].split("#")[1])
+    assert tpdo1[-1]["fields"] == {"0x6064:00": int.from_bytes(first[:4], "little", signed=True),
+                                   "0x606C:00": int.from_bytes(first[4:], "little", signed=True)}
+    states = [m["state"] for m in topics["/node/2/status"]]
+    assert states[0] == "switch on disabled" and "operation enabled" in states
+
+
 def test_mcap_without_the_package_is_one_line(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture,
                                                tmp_path: Path) -> None:
     import builtins
@@ -176,7 +210,7 @@ def test_realtime_bus_log_agrees_with_the_runs_timing_report(tmp_path: Path) -> 
     alike and the agreement does not depend on it."""
     out = tmp_path / "rt"
     assert main(["run", "--realtime", "--duration", "1.5", "--out", str(out), "--floor-cycles", "0", "--quiet",
-                 "--no-plots", *TOLERANT]) == 0
+                 "--no-plots", "--mcap", *TOLERANT]) == 0
     t = json.loads((out / "report.json").read_text())["timing"]
     r = _analyze(out / "bus.log", tmp_path / "a", "paper", "--cycles")
     (b,) = r["buses"]
@@ -208,6 +242,14 @@ def test_realtime_bus_log_agrees_with_the_runs_timing_report(tmp_path: Path) -> 
         compared += 1
     answered = sum(v is not None for v in run_rtt.values())
     assert compared >= 0.5 * answered > 0, (compared, answered)
+    # run.mcap's timing channel: one message a cycle, the run's own figures
+    topics = _mcap_topics(out / "run.mcap")
+    timing = topics["/timing"]
+    assert len(timing) == len(run_rtt)
+    assert [m["rtt_us"] for m in timing] == [run_rtt[k] for k in syncs]
+    cmd = [m["command_latency_us"] for m in timing if m["command_latency_us"] is not None]
+    assert len(cmd) == t["command_latency_us"]["n"]
+    assert np.median(cmd) == pytest.approx(t["command_latency_us"]["p50"], abs=1e-6)
 
 
 # ---------------------------------------------------------------------------- built captures

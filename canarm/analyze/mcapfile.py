@@ -74,6 +74,7 @@ SCHEMAS: Final[dict[str, dict[str, Any]]] = {
         "properties": {"timestamp": _TIME, "cycle": {"type": "integer"},
                        "sync_period_us": {"type": ["number", "null"]}, "sync_jitter_us": {"type": ["number", "null"]},
                        "rtt_us": {"type": ["number", "null"]}, "compute_us": {"type": ["number", "null"]},
+                       "command_latency_us": {"type": ["number", "null"]},
                        "missed_before": {"type": "integer"}},
         "required": ["timestamp", "cycle"]},
 }
@@ -208,9 +209,11 @@ def _num(x: str) -> float | None:
     return float(x) if x != "" else None
 
 
-def write_run_mcap(run_dir: Path) -> Path:
+def write_run_mcap(run_dir: Path, command_latency_ns: Any = None) -> Path:
     """``canarm run --mcap``: run.mcap from the run's own outputs (bus.log, trace.csv,
-    report.json, timing.csv when real-time), after the run, so the loop is untouched."""
+    report.json, timing.csv when real-time), after the run, so the loop is untouched.
+    ``command_latency_ns``: a real-time run's per-cycle command latency (last TPDO1 in ->
+    last RPDO1 sent, -1 where none), indexed as timing.csv's cycles."""
     require_mcap()
     from .engine import Analysis
 
@@ -260,10 +263,13 @@ def write_run_mcap(run_dir: Path) -> Path:
                 for r in rows:
                     ns = int(round(float(r["t_bus_s"]) * 1e9))
                     p = _num(r["period_us"])
+                    c = int(r["cycle"])
+                    cmd = command_latency_ns[c] if command_latency_ns is not None and c < len(command_latency_ns) else -1
                     out.add(tm, ns, json.dumps({"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
                                                 "cycle": int(r["cycle"]), "sync_period_us": p,
                                                 "sync_jitter_us": abs(p - period_us) if p is not None else None,
                                                 "rtt_us": _num(r["rtt_us"]), "compute_us": _num(r["compute_us"]),
+                                                "command_latency_us": cmd / 1e3 if cmd >= 0 else None,
                                                 "missed_before": int(r["missed_before"])}))
     finally:
         out.close()

@@ -118,7 +118,7 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
     if mcap and result.cycles_done > 0:
         from ..analyze.mcapfile import write_run_mcap
 
-        write_run_mcap(out)
+        write_run_mcap(out, run.records.command_ns)
     if result.status == "bringup_failed":
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
