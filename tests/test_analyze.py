@@ -468,3 +468,23 @@ def test_a_python_canopen_masters_session_captured_on_the_wire(tmp_path: Path) -
     # python-canopen's PDO save: TPDO2 made synchronous (transmission type 1), read from the capture
     assert by[("0x1801", 2, "download")]["value"] == 1
     assert b["mapping"]["1"]["TPDO2"]["transmission"] == 1 and b["mapping"]["1"]["TPDO2"]["source"] == "capture"
+
+
+def test_extended_remote_fd_and_error_frames_as_python_can_writes_them(tmp_path: Path) -> None:
+    msgs = [can.Message(timestamp=0.0, arbitration_id=0x080, data=b"", is_extended_id=False),
+            can.Message(timestamp=0.0001, arbitration_id=0x1ABCDE0, data=b"\x01\x02", is_extended_id=True),
+            can.Message(timestamp=0.0002, arbitration_id=0x181, is_remote_frame=True, dlc=8, is_extended_id=False),
+            can.Message(timestamp=0.0003, arbitration_id=0x7E0, data=bytes(12), is_fd=True, is_extended_id=False),
+            can.Message(timestamp=0.0004, arbitration_id=0x004, data=bytes(8), is_error_frame=True),
+            can.Message(timestamp=0.001, arbitration_id=0x080, data=b"", is_extended_id=False)]
+    path = tmp_path / "odd.log"
+    w = can.CanutilsLogWriter(str(path), channel="can0")
+    for m in msgs:
+        w.on_message_received(m)
+    w.stop()
+    r = _analyze(path, tmp_path / "a")
+    (b,) = r["buses"]
+    assert r["capture"]["bad_lines"] == 0 and b["frames_total"] == len(msgs)
+    assert b["error_frames"] == 1 and b["unknown_extended_ids"] == {"0x01ABCDE0": 1}
+    assert b["frames"]["TPDO1"] == 1 and b["frames"]["ECHO"] == 1 and b["frames"]["SYNC"] == 2
+    assert b["length_mismatches"] == {}  # a remote frame carries no data to check
