@@ -1,7 +1,8 @@
 """Which COB-ID is which PDO of which node, and what it carries.
 
-The mapping used is, PDO by PDO, the first of: what the capture's own SDO downloads wrote to
-0x14xx/0x16xx/0x18xx/0x1Axx (a commissioning captured is decoded by what it wrote); the
+The mapping used is, PDO by PDO, the first of: what the capture's own SDO transfers wrote to
+(or read from) 0x14xx/0x16xx/0x18xx/0x1Axx (a commissioning captured is decoded by what it
+wrote); the
 scenario's ``drives:`` (the plan canarm's master would write); an EDS (``--eds``, its default
 values); canarm's default dictionary (`protocol.od.build_dictionary`).  COB-ID bases of the
 predefined connection set come from protocol too: `Function`, the SDO bases and the default
@@ -190,8 +191,8 @@ class Mapping:
         return pdos
 
     def sdo_written(self, bus: int, node: int, index: int, sub: int, value: int) -> None:
-        """A download the capture shows completed: PDO objects change the mapping (when the
-        PDO is valid again or its map count is written), 0x1017 and 0x1006 are remembered."""
+        """A value the capture shows a node holds (an SDO download or upload completed): PDO
+        objects change the mapping (once the PDO is valid), 0x1017 and 0x1006 are remembered."""
         if index == 0x1017 and sub == 0:
             self.heartbeat_ms[(bus, node)] = (float(value), "capture")
             return

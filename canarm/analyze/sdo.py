@@ -23,10 +23,12 @@ def _value(data: bytes) -> int | None:
 
 class SdoFollower:
     """Feed it `request` / `response` frames in capture order; completed transfers go to
-    ``transfers`` and, for downloads, to ``on_written(bus, node, index, sub, value)``."""
+    ``transfers`` and their values to ``on_value(bus, node, index, sub, value)``: a download
+    sets the value, and an upload shows what the node holds (a master that reads a drive's
+    PDO configuration tells the capture its mapping)."""
 
-    def __init__(self, on_written: Callable[[int, int, int, int, int], None]) -> None:
-        self.on_written = on_written
+    def __init__(self, on_value: Callable[[int, int, int, int, int], None]) -> None:
+        self.on_value = on_value
         self.open: dict[tuple[int, int], dict[str, Any]] = {}
         self.transfers: list[dict[str, Any]] = []
         self.count = 0
@@ -49,10 +51,10 @@ class SdoFollower:
             self.aborts += 1
         if len(self.transfers) < KEEP_TRANSFERS:
             self.transfers.append(rec)
-        if abort is None and x["direction"] == "download":
+        if abort is None and x["mode"] != "block":
             v = _value(data)
             if v is not None:
-                self.on_written(key[0], key[1], x["index"], x["sub"], v)
+                self.on_value(key[0], key[1], x["index"], x["sub"], v)
 
     def _start(self, key: tuple[int, int], t: float, direction: str, index: int, sub: int) -> dict[str, Any]:
         if key in self.open:  # a new request before the last one ended: that one never finished
