@@ -70,8 +70,11 @@ def _node(a: Analysis, b: BusState, s: NodeState) -> dict[str, Any]:
 def _bus(a: Analysis, b: BusState, bitrate: float) -> dict[str, Any]:
     period_ns = b.period_ns
     span = (b.t_last - b.t_first) if b.t_first is not None else 0.0
-    # as canarm's own report: the SYNCs times the period; without SYNC the capture's span
-    seconds = b.syncs * period_ns / 1e9 if b.syncs and period_ns else span
+    # from the first frame to the end of the last SYNC cycle (or the last frame, if later);
+    # for canarm's lockstep bus.log that is its report's SYNCs x period
+    seconds = span
+    if b.last_sync is not None and period_ns and b.t_first is not None:
+        seconds = max(b.t_last, b.last_sync + period_ns / 1e9) - b.t_first
     frames = {KINDS[i]: int(n) for i, n in enumerate(b.counts) if n}
     load = b.bits / seconds * 100.0 / bitrate if seconds > 0 else 0.0
     per_100ms = b.load_bins * 100.0 / (bitrate * LOAD_BIN_S)
