@@ -40,3 +40,8 @@ output:
   trace_rate_hz: 20
   tail_s: 1                       # report.tracking.rms_error_rad over the last second
   plots: false
+drives:
+  default:
+    # each SDO transfer of the commissioning may wait this long: under emulation on a busy host
+    # an answer took over the default 50 ms, and the retry then met the first answer late
+    sdo_timeout_ms: 1000
