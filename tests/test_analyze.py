@@ -10,8 +10,6 @@ from __future__ import annotations
 import csv
 import gzip
 import json
-import math
-import struct
 from pathlib import Path
 
 import can
