@@ -232,6 +232,55 @@ def test_drive_side_ignores_foreign_traffic_and_follows_its_parent() -> None:
         b.shutdown()
 
 
+def test_drive_side_ignores_29_bit_and_rtr_frames_for_its_11_bit_services() -> None:
+    """A 29-bit NMT start or SYNC, an RTR SYNC or RPDO1: not canarm's services (CANopen's are
+    11-bit data frames; CANopenNode filters on IDE and RTR).  The drives stay pre-operational,
+    count no SYNC, and an 11-bit NMT start still starts them."""
+    from canarm.hil.drives import run_sim
+    from canarm.run.setup import build
+
+    setup = build(scenario.load("paper", ["timing.mode=realtime"]))
+    ch = f"ide-rtr-{os.getpid()}"
+    a = can.Bus(interface="virtual", channel=ch)
+    b = can.Bus(interface="virtual", channel=ch)
+    stop = threading.Event()
+    out: dict = {}
+    ready = threading.Event()
+    th = threading.Thread(target=lambda: out.update(run_sim(setup, a, stop=stop.is_set, idle_timeout_s=0.0,
+                                                            on_ready=ready.set)))
+
+    def heartbeat_states(seconds: float) -> set[int]:
+        seen: set[int] = set()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = b.recv(0.05)
+            if m is not None and m.arbitration_id == 0x701 and len(m.data) == 1:
+                seen.add(m.data[0])
+        return seen
+
+    start_all = bytes([0x01, 0x00])
+    try:
+        th.start()
+        assert ready.wait(10)
+        b.send(can.Message(arbitration_id=0x000, data=start_all, is_extended_id=True))
+        for c in range(1, 6):
+            b.send(can.Message(arbitration_id=0x080, data=pf.encode_sync(c), is_extended_id=True))
+            b.send(can.Message(arbitration_id=0x080, is_remote_frame=True, dlc=1, is_extended_id=False))
+            b.send(can.Message(arbitration_id=0x201, is_remote_frame=True, dlc=4, is_extended_id=False))
+        states = heartbeat_states(0.5)
+        assert 0x7F in states and 0x05 not in states, states  # pre-op: the 29-bit NMT start was not one
+        b.send(can.Message(arbitration_id=0x000, data=start_all, is_extended_id=False))
+        assert 0x05 in heartbeat_states(0.5)  # operational: the 11-bit one is
+    finally:
+        stop.set()
+        th.join(5)
+        a.shutdown()
+        b.shutdown()
+    assert out["syncs"] == 0 and out["frames_rx"].get("SYNC", 0) == 0, out["frames_rx"]
+    assert out["ignored_frames"] == {"extended": 6, "remote": 10}
+    assert out["rx_errors"] == 0  # an RTR RPDO1 is not a too-short RPDO1 either
+
+
 # ------------------------------------------------------------------ real time, end to end (virtual)
 
 def _rt(tmp_path: Path, name: str, *extra: str) -> dict:

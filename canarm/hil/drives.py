@@ -146,6 +146,7 @@ def run_sim(
     half_period_ns = period_ns // 2
     echoes = 0
     error_frames = 0
+    ignored: Counter = Counter()  # 29-bit and RTR frames
     reason = "stopped"
     error: str | None = None
     rx_set = BusSet(raw_buses, "canarm-sim-rx")
@@ -165,7 +166,12 @@ def run_sim(
                 if on_wall is None:
                     on_wall = abs(msg.timestamp - time.time()) < 0.5
                 at = msg.timestamp - epoch0 if on_wall else ts
-                if cid == ECHO_REQUEST_ID:
+                if (msg.is_extended_id or msg.is_remote_frame) and not msg.is_error_frame:
+                    # Every service here is 11-bit with data: a 29-bit frame whose id happens to
+                    # be 0x080 is not a SYNC, nor an RTR to 0x201 an RPDO1 (CANopenNode filters
+                    # on IDE and RTR too).  Counted, never handled.
+                    ignored["extended" if msg.is_extended_id else "remote"] += 1
+                elif cid == ECHO_REQUEST_ID:
                     if len(msg.data) == 8 and pf.echo_sequence(msg.data) < PING_BASE:  # a probe cycle, not a ping
                         arrivals.echo.append(at)
                     tx_buses[i].send(can.Message(arbitration_id=ECHO_REPLY_ID, data=msg.data, is_extended_id=False))
@@ -235,6 +241,7 @@ def run_sim(
                           status="failed" if error else "stopped", reason=error or reason,
                           settings=settings or [], interface=interface, channel=channel,
                           wall_s=(mono() - t0) / 1e9, node_tx=sum(x.tx for x in sim_nodes), t0_ns=t0)
+        out["ignored_frames"] = {"extended": ignored["extended"], "remote": ignored["remote"]}
         if several:
             out["buses"] = [{"channel": ch, "nodes": list(ns), **_sync_figures(sync_ns[b], counters[b], period_ns),
                              "frames_rx": dict(sorted(rx_bus[b].items())), "frames_tx_total": sim_nodes[b].tx}
