@@ -148,6 +148,9 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--floor-cycles", type=int, metavar="N",
                    help="cycles of each floor probe (wake-up, echo); default: as many as the run, at most 10000; "
                         "0: none")
+    p.add_argument("--no-probe", action="store_true",
+                   help="no host probe beside the loop (then missed cycles are not told apart into host and own, "
+                        "and the verdict counts them all as canarm's)")
     p.add_argument("--strict", action="store_true",
                    help="the drives' watchdogs fault, as real drives' do (drive.watchdogs: enforce); by default "
                         "a real-time run records each expiry and ends with a host verdict")

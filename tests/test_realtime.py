@@ -185,6 +185,15 @@ def _check_report_shape(r: dict) -> None:
     assert isinstance(b["load_percent"], float) and 0 < b["load_percent"] < 100
     assert isinstance(b["lost_frames"], int)
     assert r["drive_side"]["syncs"] > 0
+    # the host probe ran beside the loop, and every missed cycle has a cause
+    p, m = t["probe"], t["missed"]
+    assert p["available"], p["unavailable"]
+    assert p["wakeups"] > 0 and p["late_us"]["n"] > 0 and p["late_us"]["p50"] >= 0
+    assert m["host"] + m["own"] + m["unattributed"] == m["total"] == t["missed_cycles"]
+    assert len(m["longest_own"]) <= min(10, m["own_events"])
+    v = r["verdict"]
+    if m["own_percent"] + m["unattributed_percent"] > v["missed"]["own_limit_percent"]:
+        assert v["fit"] is False and "canarm is too slow for this rate" in v["line"]
 
 
 def _converged_directionally(r: dict) -> None:
@@ -210,6 +219,7 @@ def test_virtual_realtime_run_completes_and_converges(tmp_path: Path, capsys: py
         assert (out / f).is_file(), f
     text = capsys.readouterr().out
     assert "round trip SYNC -> last TPDO1" in text and "wake-up floor" in text
+    assert "missed cycles by cause: own " in text and r["verdict"]["line"] in text
 
 
 def _unshare_works() -> bool:

@@ -36,6 +36,7 @@ def rt_options(args: argparse.Namespace, s: Scenario, progress: object) -> Realt
         progress=progress,  # type: ignore[arg-type]
         label=s.name,
         strict=getattr(args, "strict", False),
+        probe=not getattr(args, "no_probe", False),
     )
 
 

@@ -15,6 +15,7 @@ outputs are closed.
 
 from __future__ import annotations
 
+import os
 import time
 from array import array
 from collections import Counter
@@ -34,6 +35,7 @@ from .busset import BusSet
 from .matching import FeedbackMatcher
 from .scheduler import DeadlineScheduler, RealtimeSettings, default_cpus
 from .outputs import LoopOutputs
+from .probe import HostProbe, ProbeRecord, probe_cpu
 from ..run.loop import ControllerLoop
 from ..run.progress import Progress
 from ..run.records import BringupError, RunError, RunResult
@@ -78,6 +80,7 @@ class RealtimeOptions:
     progress: TextIO | None = None
     label: str = "realtime"
     strict: bool = False  # drive.watchdogs: enforce, whatever the scenario says
+    probe: bool = True  # the host probe beside the loop (attributes missed cycles to host or own)
 
     def cpus(self) -> tuple[int | None, int | None]:
         auto_ctrl, auto_sim = default_cpus()
@@ -123,6 +126,8 @@ class ControlRecords:
     update_ns: array = field(default_factory=lambda: array("q"))  # the control law's update() alone
     fresh: array = field(default_factory=lambda: array("b"))  # every TPDO1 in before the wait limit
     missed_before: array = field(default_factory=lambda: array("q"))  # deadlines skipped before it
+    # ns in each of probe.PHASES (feedback wait, the law, sending, records), 4 per cycle
+    phases_ns: array = field(default_factory=lambda: array("q"))
 
 
 @dataclass
@@ -150,6 +155,8 @@ class ControlRun:
     bus_timestamps: str = "bus"
     t0_ns: int = 0  # CLOCK_MONOTONIC of bus time 0 (the first deadline)
     foreign_frames: dict[str, int] = field(default_factory=dict)  # frames with our ids we did not send, by id
+    probe: ProbeRecord | None = None  # the host probe's record (None: see probe_unavailable)
+    probe_unavailable: str | None = None
 
 
 def _force_safe_stop(loop: ControllerLoop, period_s: float, t0_ns: int) -> None:
@@ -205,9 +212,10 @@ def run_control(
             # The injector may change or drop a frame after the master sent it, so its loopback
             # would not match: no second-master watch in that combination.
             m.foreign.enabled = False
-    ctrl_cpu, _ = opts.cpus()
+    ctrl_cpu, sim_cpu = opts.cpus()
     check_peer = peer.check if peer is not None else (lambda: None)
     rts = RealtimeSettings(enabled=opts.realtime_settings, priority=opts.priority, cpu=ctrl_cpu)
+    probe = _start_probe(run, opts, out_dir, ctrl_cpu, sim_cpu)
     try:
         rts.apply()
         run.settings = rts.as_list()
@@ -239,12 +247,32 @@ def run_control(
             loop.fail("interrupted", f"interrupted ({run.interrupted}) before the control loop started")
     finally:
         rts.restore()
+        if probe is not None:
+            run.probe, run.probe_unavailable = probe.finish()
         run.events = list(getattr(loop, "events", [])) + injected
         loop.close()
         for (kind, _dlc), cnt in loop.master.tx.items():
             run.ctrl_tx[kind] += cnt
         run.foreign_frames = {f"0x{cid:03X}": n for cid, n in sorted(watch.counts.items())}
     return run
+
+
+def _start_probe(run: ControlRun, opts: RealtimeOptions, out_dir: Path | None, ctrl_cpu: int | None,
+                 sim_cpu: int | None) -> HostProbe | None:
+    """The host probe, running before this returns (or the reason it is not, in the run)."""
+    if not opts.probe:
+        run.probe_unavailable = "not requested (--no-probe)"
+        return None
+    import tempfile
+
+    where = out_dir if out_dir is not None else Path(tempfile.gettempdir())
+    probe = HostProbe(run.period_ns, where / f".canarm-probe-{os.getpid()}.bin", cpu=probe_cpu(ctrl_cpu, sim_cpu),
+                      priority=min(99, opts.priority + 1), rt=opts.realtime_settings)
+    why = probe.wait_ready(opts.ready_timeout_s)
+    if why is not None:
+        run.probe_unavailable = why
+        return None
+    return probe
 
 
 def default_floor_cycles(run_cycles: int) -> int:
@@ -308,8 +336,7 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
     master_ids = frozenset({int(Function.NMT), int(Function.SYNC)} | {pf.cob_id(Function.RPDO1, nd) for nd in nodes})
     kinds = kind_table(nodes)
     rx_kinds = run.frames_rx_by_kind
-    sched = DeadlineScheduler(period_ns, run.spin_ns)
-    t0 = run.t0_ns = sched.deadline_ns  # bus time 0 is the first deadline
+    t0 = 0
     period_s = period_ns / 1e9
     bus_ts: bool | None = None  # are the bus's timestamps on this machine's wall clock?
     prev_wake: int | None = None
@@ -319,7 +346,10 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
     c = -1
     # The command path is feedback in → law → RPDO1s out; bus.log lines are formatted after it.
     command_ns = rec.command_ns
-    out = LoopOutputs(loop, rec.update_ns)
+    phases = rec.phases_ns
+    out = LoopOutputs(loop, rec.update_ns)  # (starts threads: before the first deadline is set)
+    sched = DeadlineScheduler(period_ns, run.spin_ns)
+    t0 = run.t0_ns = sched.deadline_ns  # bus time 0 is the first deadline
     t_start = mono()
 
     def take(got: tuple[int, Any], c_now: int) -> None:
@@ -362,6 +392,7 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             c += 1
             t_bus = (wake - t0) / 1e9
             loop.sync(t_bus)
+            t_synced = mono()
             rec.sync_ns.append(wake)
             rec.sync_epoch.append(epoch)
             rec.missed_before.append(sched.last_missed)
@@ -382,7 +413,9 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
                 if master.all_fresh:
                     t_fb = mono()
             fresh = master.all_fresh
-            loop.after_feedback((mono() - t0) / 1e9, (wake - prev_wake) / 1e9 if prev_wake is not None else None,
+            out.law_ns = 0
+            t_waited = mono()
+            loop.after_feedback((t_waited - t0) / 1e9, (wake - prev_wake) / 1e9 if prev_wake is not None else None,
                                 skipped_cycles=sched.last_missed)
             done = mono()
             rec.fresh.append(fresh)
@@ -398,6 +431,10 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             while got is not None:
                 take(got, c)
                 got = recv(0.0)
+            # the cycle's time by phase: SYNC and RPDO1s out are "sending", trace and bus.log "records"
+            law = out.law_ns
+            sent = t_cmd if t_cmd > t_waited else t_waited + law
+            phases.extend((t_waited - t_synced, law, t_synced - wake + sent - t_waited - law, mono() - sent))
             if c & 255 == 0:
                 check_peer()
     except NotPositiveDefiniteError as exc:

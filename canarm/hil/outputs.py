@@ -37,6 +37,7 @@ class LoopOutputs:
                 self._background.append((owner, bg))
                 owner.file = bg
         self.t_cmd = 0
+        self.law_ns = 0  # update() this cycle (the loop resets it)
         mono = time.monotonic_ns
         base_write = self._base_write = master.write
         base_update = self._base_update = loop.ctl.update
@@ -49,7 +50,9 @@ class LoopOutputs:
         def update(*args: Any, **kwargs: Any) -> Any:
             t = mono()
             out = base_update(*args, **kwargs)
-            update_ns.append(mono() - t)
+            dt = mono() - t
+            update_ns.append(dt)
+            self.law_ns += dt
             return out
 
         master.write = write

@@ -21,6 +21,7 @@ from ..scenario.schema import Bus, Timing
 from .floors import period_errors_ns, ratio, stats_us
 from .buses import BALANCED_KINDS, FROM_CONTROLLER
 from .loop import ControlRun
+from .probe import attribute, probe_summary
 from .scheduler import settings_line
 from .verdict import run_verdict
 
@@ -105,6 +106,11 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
     # trajectory time covered (the SYNC grid: skipped deadlines count, the arm moved on)
     simulated_s = float(result.t_s[-1]) + run.period_ns / 1e9 if len(result.t_s) else 0.0
     possible = bus_cycles + run.missed
+    missed = attribute(run.probe, wake, np.frombuffer(rec.missed_before, dtype=np.int64), rec.phases_ns,
+                       run.period_ns, run.t0_ns)
+    for k in ("host", "own", "unattributed"):
+        missed[f"{k}_percent"] = 100.0 * missed[k] / possible if possible and missed[k] is not None else None
+    window = (run.t0_ns - run.period_ns, int(wake[-1]) + run.period_ns) if wake.size else None
     return {
         "mode": "realtime",
         "rate_hz": t.rate_hz,
@@ -118,6 +124,8 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
         "missed_cycles": run.missed,
         "missed_percent": 100.0 * run.missed / possible if possible else 0.0,
         "overruns": run.overruns,
+        "missed": missed,
+        "probe": probe_summary(run.probe, run.probe_unavailable, window),
         "feedback_timeouts": int(np.count_nonzero(expect[: fresh.size] & ~fresh)),
         "period_error_us": pe,
         "compute_us": stats_us(comp),
@@ -205,7 +213,8 @@ def build_realtime_report(run: ControlRun, s: Scenario, sim: Mapping[str, Any] |
     d = s.drive
     shift = (sim.get("clock_origin_monotonic_ns", run.t0_ns) - run.t0_ns) / 1e9 if sim is not None else 0.0
     report["verdict"] = run_verdict(s.timing.rate_hz, sim.get("gaps") if sim else None, d.sync_timeout_periods,
-                                    d.rpdo_timeout_ms / 1e3, t_offset_s=shift)  # times on the run's bus time
+                                    d.rpdo_timeout_ms / 1e3, t_offset_s=shift,  # times on the run's bus time
+                                    missed=report["timing"]["missed"])
     return report
 
 
@@ -228,6 +237,7 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     lines = [
         f"real time: {t['bus_cycles']} SYNCs at {t['rate_hz']:g} Hz, missed cycles {t['missed_cycles']} "
         f"({t['missed_percent']:.3f} %), overruns {t['overruns']}, feedback timeouts {t['feedback_timeouts']}",
+        _missed_line(t),
         f"|period error| (us): p50 {_f(pe['p50'], '.2f')}  p99 {_f(pe['p99'], '.2f')}  p99.9 {_f(pe['p999'], '.2f')}  "
         f"max {_f(pe['max'])}   wake-up floor p99 {_f(fl['wakeup_error_us']['p99'], '.2f')} "
         f"-> {_ratio(r['period_error_p99_over_wakeup_floor_p99'])}",
@@ -257,6 +267,20 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     if report.get("verdict"):
         lines.append(report["verdict"]["line"])
     return lines
+
+
+def _missed_line(t: dict[str, Any]) -> str:
+    """Missed cycles by cause, and the probe that told them apart."""
+    m, p = t["missed"], t["probe"]
+    if not p["available"]:
+        return f"missed cycles by cause: unknown, no host probe ({p['unavailable']})"
+    lp = p["late_us"]
+    worst = m["longest_own"][0] if m["longest_own"] else None
+    tail = (f"; longest own: cycle {worst['cycle']} ({worst['missed']} missed, {worst['doing']})" if worst else "")
+    return (f"missed cycles by cause: own {m['own']} ({_f(m['own_percent'], '.3f')} %), host {m['host']} "
+            f"({_f(m['host_percent'], '.3f')} %), unattributed {m['unattributed']}; host probe on CPU "
+            f"{p['cpu'] if p['cpu'] is not None else 'any'}: late p50 {_f(lp['p50'])}  p99 {_f(lp['p99'])}  "
+            f"max {_f(lp['max'])} us, {p['late_over_threshold']} wake-ups > {p['threshold_us']:g} us{tail}")
 
 
 def _policy_line(report: dict[str, Any]) -> str:
@@ -311,6 +335,7 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"- missed cycles: {t['missed_cycles']} ({t['missed_percent']:.3f} %), in {t['overruns']} overrun(s); "
         "policy: skip ahead to the next future deadline, never burst",
+        f"- {_missed_line(t)}",
         f"- feedback timeouts (not every TPDO1 within {t['feedback_wait_us']:g} us): {t['feedback_timeouts']}",
         f"- late frames (TPDO1 after the next deadline): {b.get('late_frames', 0)}; "
         f"lost frames: {b.get('lost_frames', 0)} ({b.get('lost_frames_basis', '')})",

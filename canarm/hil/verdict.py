@@ -1,12 +1,14 @@
 """The host verdict: would real drives, with these watchdog settings, run from this host at
-this rate?
+this rate, and does canarm keep the rate?
 
 The drive side measures the gaps its watchdogs would see (`Arrivals`): between SYNCs,
 between each node's valid RPDO1s, between echo requests.  `host_verdict` counts the gaps
 longer than the drive's own thresholds (SYNC: ``drive.sync_timeout_periods`` periods; RPDO1:
 ``drive.rpdo_timeout_ms``) and finds the "fit at" rate from the measured stalls (gap − one
 period): the highest standard rate at which none of them would have tripped the thresholds
-scaled to that period.  Scaled means kept in periods: the SYNC watchdog is k periods at any
+scaled to that period.  A run's verdict (`run_verdict`) also counts its missed cycles by cause
+(the host probe's attribution, `canarm.hil.probe`): a control cycle that never ran is a control
+failure even where the drives' watchdogs are wide enough not to see it.  Scaled means kept in periods: the SYNC watchdog is k periods at any
 rate, and an RPDO timeout of n periods at this rate is n periods at the other.  A stall s
 trips the SYNC watchdog at period P when P + s > k P, i.e. s > (k − 1) P, and the RPDO
 watchdog when s > (n − 1) P.
@@ -21,6 +23,11 @@ from typing import Any
 import numpy as np
 
 STANDARD_RATES_HZ = (1000.0, 500.0, 250.0, 100.0)
+#: A run whose own missed cycles (the host probe was on time) exceed this share is not fit:
+#: canarm is too slow for the rate.  0.1 %: one cycle in a thousand, a second a quarter hour.
+OWN_MISS_LIMIT_PERCENT = 0.1
+#: ... and one whose host missed cycles (the probe was late too) exceed this share: this host.
+HOST_MISS_LIMIT_PERCENT = 0.1
 #: Bins of the stall histogram (gap − one period), in ms, cyclictest-style: [e_i, e_i+1).
 STALL_EDGES_MS = (0.0, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0)
 #: At most this many long gaps are kept by value (their count and maximum are always exact).
@@ -156,9 +163,50 @@ def host_verdict(rate_hz: float, sync_streams: Sequence[Mapping[str, Any]], rpdo
 
 
 def run_verdict(rate_hz: float, gaps: Mapping[str, Any] | None, sync_timeout_periods: float,
-                rpdo_timeout_s: float, t_offset_s: float = 0.0) -> dict[str, Any]:
-    """The verdict of a run, from the drive side's `Arrivals.summary` (None: not measured);
+                rpdo_timeout_s: float, t_offset_s: float = 0.0, missed: Mapping[str, Any] | None = None
+                ) -> dict[str, Any]:
+    """The verdict of a run, from the drive side's `Arrivals.summary` (None: not measured)
+    and the loop's missed cycles by cause (report.json ``timing.missed``; None: not judged);
     ``t_offset_s``: the drive's clock origin on the run's bus time."""
+    v = _gap_verdict(rate_hz, gaps, sync_timeout_periods, rpdo_timeout_s, t_offset_s)
+    return v if missed is None else with_missed(v, missed)
+
+
+def with_missed(v: dict[str, Any], missed: Mapping[str, Any]) -> dict[str, Any]:
+    """The gap verdict ``v`` judged again with the missed cycles: own misses over
+    `OWN_MISS_LIMIT_PERCENT` make it "canarm is too slow for this rate", host misses over
+    `HOST_MISS_LIMIT_PERCENT` "this host"; either is not fit, whatever the watchdogs saw.
+    Misses the probe could not attribute count as own (the verdict does not excuse canarm
+    for lack of evidence)."""
+    own = (missed.get("own_percent") or 0.0) + (missed.get("unattributed_percent") or 0.0)
+    host = missed.get("host_percent") or 0.0
+    causes = []
+    if own > OWN_MISS_LIMIT_PERCENT:
+        what = "own" if not missed.get("unattributed") else "own or unattributed"
+        causes.append({"cause": "canarm", "percent": own, "limit_percent": OWN_MISS_LIMIT_PERCENT,
+                       "text": f"canarm is too slow for this rate: {own:.3f} % of cycles missed ({what}; limit "
+                               f"{OWN_MISS_LIMIT_PERCENT:g} %)"})
+    if host > HOST_MISS_LIMIT_PERCENT:
+        causes.append({"cause": "host", "percent": host, "limit_percent": HOST_MISS_LIMIT_PERCENT,
+                       "text": f"this host: {host:.3f} % of cycles missed in host stalls (limit "
+                               f"{HOST_MISS_LIMIT_PERCENT:g} %)"})
+    out = {**v, "missed": {"own_percent": own, "host_percent": host, "own_limit_percent": OWN_MISS_LIMIT_PERCENT,
+                           "host_limit_percent": HOST_MISS_LIMIT_PERCENT, "findings": causes}}
+    prefix = f"host verdict at {v['rate_hz']:g} Hz: "
+    body = v["line"][len(prefix):] if v["line"].startswith(prefix) else v["line"]
+    if causes:
+        out["fit"] = False
+        out["cause"] = causes[0]["cause"]
+        out["line"] = prefix + "NOT fit — " + "; ".join(c["text"] for c in causes) + "; watchdogs: " + body
+    else:
+        out["cause"] = None if v["fit"] is not False else "watchdogs"
+        out["line"] = v["line"] + f"; missed cycles own {own:.3f} %, host {host:.3f} % (limits " \
+                                  f"{OWN_MISS_LIMIT_PERCENT:g} %, {HOST_MISS_LIMIT_PERCENT:g} %)"
+    return out
+
+
+def _gap_verdict(rate_hz: float, gaps: Mapping[str, Any] | None, sync_timeout_periods: float,
+                 rpdo_timeout_s: float, t_offset_s: float) -> dict[str, Any]:
     if gaps is None:
         return {"rate_hz": rate_hz, "source": "the drive side's SYNC and RPDO1 gaps", "basis": None,
                 "thresholds": {"sync_ms": sync_timeout_periods * 1e3 / rate_hz, "sync_periods": sync_timeout_periods,
