@@ -197,10 +197,15 @@ def _check_report_shape(r: dict) -> None:
 
 
 def _converged_directionally(r: dict) -> None:
+    """The estimates as a whole moved toward the truth: the parameter error fell below 0.7 of
+    its start.  (Not each mass on its own: in lockstep m1 overshoots to 4.20 at 1 s, then
+    swings back to 3.17 at 3 s, so a run whose cycles fall differently on the trajectory can
+    end a short run with m1 a little below its 3.0 start and still be adapting as it should.
+    Lockstep gives 0.48, 0.45, 0.42 of the start at 1, 1.5, 3 s.)"""
     p = r["parameters"]
-    for name in ("m1", "m2"):
-        i = p["names"].index(name)
-        assert abs(p["final"][i] - p["true"][i]) < abs(p["initial"][i] - p["true"][i]), name
+    final, true, initial = (np.asarray(p[k], dtype=float) for k in ("final", "true", "initial"))
+    ratio = float(np.linalg.norm(final - true) / np.linalg.norm(initial - true))
+    assert ratio < 0.7, (ratio, dict(zip(p["names"], p["final"])))
 
 
 def test_virtual_realtime_run_completes_and_converges(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

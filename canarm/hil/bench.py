@@ -92,6 +92,14 @@ def _f(x: float | None, fmt: str = ".1f") -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
+def _by_cause(t: dict) -> str:
+    m = t["missed"]
+    if m["own"] is None:
+        return f"{m['unattributed']} unattributed"
+    return f"own {m['own']} ({_f(m['own_percent'], '.3f')} %), host {m['host']} ({_f(m['host_percent'], '.3f')} %)" + \
+        (f", {m['unattributed']} unattributed" if m["unattributed"] else "")
+
+
 def rt_rows(label: str, r: dict) -> list[tuple[str, str, str]]:
     t = r["timing"]
     fl = t["floor"]
@@ -104,6 +112,10 @@ def rt_rows(label: str, r: dict) -> list[tuple[str, str, str]]:
         (f"{label}: missed cycles", f"{t['missed_cycles']} of {t['bus_cycles'] + t['missed_cycles']}",
          f"{_f(ratios['missed_rate_over_wakeup_floor_missed_rate'], '.2f')}x the wake-up floor's rate "
          f"({fl['wakeup_missed_cycles']} of {fl['cycles']})"),
+        (f"{label}: missed cycles by cause", _by_cause(t),
+         f"host probe late p99 {_f(t['probe']['late_us']['p99'])} us, max {_f(t['probe']['late_us']['max'])} us; "
+         f"{t['probe']['late_over_threshold']} wake-ups > {_f(t['probe']['threshold_us'], 'g')} us"
+         if t["probe"]["available"] else f"no host probe: {t['probe']['unavailable']}"),
         (f"{label}: round trip p99", f"{_f(t['rtt_us']['p99'])} us",
          f"{_f(ratios['rtt_p99_over_echo_floor_p99'], '.2f')}x the raw echo floor ({_f(fl['echo_rtt_us']['p99'])} us)"),
         (f"{label}: command latency", f"{_f(cl['p50'])} us median",
