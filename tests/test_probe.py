@@ -166,3 +166,16 @@ def test_the_probe_goes_where_the_controller_is_not(ctrl: int | None, sim: int |
     from canarm.hil.probe import probe_cpu
 
     assert probe_cpu(ctrl, sim) == expect
+
+
+def test_a_miss_is_host_when_the_loop_waited_on_its_own_run_queue() -> None:
+    """The controller's CPU taken from it (a task at its priority, the hypervisor): the probe on
+    the other CPU is on time, but the loop's run-queue wait grew by 3 ms in the window."""
+    wake, missed, phases = _loop({20: 2, 40: 1})
+    runq = np.zeros(wake.size, dtype=np.int64)
+    runq[20:] += 3_000_000  # between the SYNCs of cycles 19 and 20
+    runq[40:] += 100_000  # 100 µs before the miss at 40: under the threshold
+    m = attribute(_probe({}), wake, missed, phases, P, T0 + 10 * P, runq)
+    assert (m["host"], m["own"]) == (2, 1)
+    assert m["host_events_by"] == {"probe": 0, "run_queue": 1}
+    assert m["longest_own"][0]["run_queue_wait_us"] == 100.0

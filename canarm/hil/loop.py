@@ -128,6 +128,8 @@ class ControlRecords:
     missed_before: array = field(default_factory=lambda: array("q"))  # deadlines skipped before it
     # ns in each of probe.PHASES (feedback wait, the law, sending, records), 4 per cycle
     phases_ns: array = field(default_factory=lambda: array("q"))
+    # the loop thread's time waiting on a run queue so far (schedstat), read after each SYNC
+    runq_ns: array = field(default_factory=lambda: array("q"))
 
 
 @dataclass
@@ -257,6 +259,17 @@ def run_control(
     return run
 
 
+def _open_schedstat() -> int:
+    """This thread's /proc schedstat (time on the CPU, time waiting on a run queue, slices),
+    or -1 where there is none: the loop reads how long it waited for its CPU each cycle, so a
+    stall of the controller's own CPU (another task at its priority, the hypervisor) counts as
+    the host's, which a probe on the other CPU cannot see."""
+    try:
+        return os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+    except OSError:
+        return -1
+
+
 def _start_probe(run: ControlRun, opts: RealtimeOptions, out_dir: Path | None, ctrl_cpu: int | None,
                  sim_cpu: int | None) -> HostProbe | None:
     """The host probe, running before this returns (or the reason it is not, in the run)."""
@@ -267,7 +280,7 @@ def _start_probe(run: ControlRun, opts: RealtimeOptions, out_dir: Path | None, c
 
     where = out_dir if out_dir is not None else Path(tempfile.gettempdir())
     probe = HostProbe(run.period_ns, where / f".canarm-probe-{os.getpid()}.bin", cpu=probe_cpu(ctrl_cpu, sim_cpu),
-                      priority=min(99, opts.priority + 1), rt=opts.realtime_settings)
+                      priority=opts.priority, rt=opts.realtime_settings)
     why = probe.wait_ready(opts.ready_timeout_s)
     if why is not None:
         run.probe_unavailable = why
@@ -347,6 +360,9 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
     # The command path is feedback in → law → RPDO1s out; bus.log lines are formatted after it.
     command_ns = rec.command_ns
     phases = rec.phases_ns
+    runq = rec.runq_ns
+    pread = os.pread
+    runq_fd = _open_schedstat()
     out = LoopOutputs(loop, rec.update_ns)  # (starts threads: before the first deadline is set)
     sched = DeadlineScheduler(period_ns, run.spin_ns)
     t0 = run.t0_ns = sched.deadline_ns  # bus time 0 is the first deadline
@@ -393,6 +409,8 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             t_bus = (wake - t0) / 1e9
             loop.sync(t_bus)
             t_synced = mono()
+            if runq_fd >= 0:
+                runq.append(int(pread(runq_fd, 64, 0).split()[1]))
             rec.sync_ns.append(wake)
             rec.sync_epoch.append(epoch)
             rec.missed_before.append(sched.last_missed)
@@ -449,6 +467,8 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
         run.forced_stop = True
     finally:
         run.hil_s = (mono() - t_start) / 1e9
+        if runq_fd >= 0:
+            os.close(runq_fd)
         run.missed, run.overruns = sched.missed, sched.overruns
         if run.forced_stop:
             _force_safe_stop(loop, period_s, t0)

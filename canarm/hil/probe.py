@@ -10,10 +10,12 @@ integer nanoseconds (``time.monotonic_ns``), one clock for every process of the 
 probe's deadlines and the loop's wake-ups are compared as they are, with no offset.
 
 The probe sleeps (never spins: it shares its CPU with the drive process) with a timer slack of
-1 ns, and runs one SCHED_FIFO priority above the loop where real-time settings are permitted,
-so that the drive process on the same CPU does not delay it.  A stall of the controller's CPU
-alone is not seen by a probe on the other CPU: such a miss is counted ``own``, which errs on the
-side of blaming canarm.
+1 ns, at the loop's SCHED_FIFO priority where real-time settings are permitted: at that priority
+it waits behind what the drives wait behind (another real-time task on their CPU), while the
+drive process's own work delays it by less than one drive cycle (well under the threshold).  A
+stall of the controller's own CPU is not seen by a probe on the other CPU; the loop reads its
+own run-queue wait (``/proc/thread-self/schedstat``) after each SYNC for that, and a miss with
+neither sign is ``own``, which errs on the side of blaming canarm.
 
 Run as ``python -m canarm.hil.probe PERIOD_NS OUT_FILE [--cpu N] [--priority P] [--no-rt]
 [--parent PID]``: it prints `READY_LINE` with its settings as JSON, stops on SIGTERM or when its
@@ -224,14 +226,17 @@ PHASES = ("waiting for feedback", "the law", "sending", "records")
 
 
 def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phases_ns: Any, period_ns: int,
-              t0_ns: int) -> dict[str, Any]:
+              t0_ns: int, runq_ns: Any = None) -> dict[str, Any]:
     """report.json ``timing.missed``: the loop's missed cycles split into ``host`` and ``own``.
 
     ``wake_ns``: each cycle's wake-up; ``missed_before``: the deadlines skipped before it (so
     the cycle before it overran); ``phases_ns``: per cycle, the ns spent in each of `PHASES`
-    (rows; -1 where unknown).  An overrun before cycle c is a host miss when a probe wake-up
-    more than the threshold late overlaps [wake of c − 1, wake of c]: the probe was asleep
-    through a stall that the loop lived through too.  Without a probe record every miss is
+    (rows; -1 where unknown); ``runq_ns``: per cycle, the loop thread's time on a run queue so
+    far (None: not measured).  An overrun before cycle c is a host miss when a probe wake-up
+    more than the threshold late overlaps [wake of c − 1, wake of c] (the probe was asleep
+    through a stall the loop lived through too), or when the loop itself waited on its run
+    queue longer than the threshold between the SYNCs of c − 1 and c (the CPU was taken from
+    it: a task at its priority, the hypervisor).  Without a probe record every miss is
     ``unattributed``."""
     import numpy as np
 
@@ -243,8 +248,9 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
     starts = np.where(events > 0, wake[np.maximum(events - 1, 0)], t0_ns - period_ns)
     ends = wake[events]
     out: dict[str, Any] = {"total": total, "host": None, "own": None, "unattributed": total,
-                           "host_events": None, "own_events": None, "threshold_us": thr / 1e3,
-                           "basis": "the host probe: late by more than the threshold within the overrunning cycle",
+                           "host_events": None, "own_events": None, "host_events_by": None, "threshold_us": thr / 1e3,
+                           "basis": "host: the probe late, or the loop waiting on its run queue, by more than the "
+                                    "threshold within the overrunning cycle",
                            "longest_own": []}
     if probe is None:
         return out
@@ -261,6 +267,14 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
     else:
         host = np.zeros(events.size, dtype=bool)
         covered = (starts >= d[0]) & (ends <= d[-1] + period_ns) if d.size else np.zeros(events.size, dtype=bool)
+    by_probe = host.copy()
+    waited = np.full(events.size, -1, dtype=np.int64)
+    if runq_ns is not None and len(runq_ns) and events.size:
+        rq = np.asarray(runq_ns, dtype=np.int64)
+        ok = (events > 0) & (events < rq.size)
+        waited[ok] = rq[events[ok]] - rq[events[ok] - 1]
+        host = host | (waited > thr)
+        covered = covered | (waited > thr)
     own = ~host & covered
     out.update({
         "host": int(skipped[events[host]].sum()),
@@ -268,11 +282,14 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
         "unattributed": int(skipped[events[~host & ~covered]].sum()),
         "host_events": int(np.count_nonzero(host)),
         "own_events": int(np.count_nonzero(own)),
+        "host_events_by": {"probe": int(np.count_nonzero(by_probe)),
+                           "run_queue": int(np.count_nonzero(waited > thr)) if runq_ns is not None else None},
     })
     ph = np.asarray(phases_ns, dtype=np.int64).reshape(-1, len(PHASES)) if len(phases_ns) else \
         np.empty((0, len(PHASES)), dtype=np.int64)
     longest = []
-    for e in events[own]:
+    for i in np.flatnonzero(own):
+        e = events[i]
         c = int(e) - 1  # the cycle that overran
         row = ph[c] if 0 <= c < ph.shape[0] else np.full(len(PHASES), -1)
         spent = {name: (float(x) / 1e3 if x >= 0 else None) for name, x in zip(PHASES, row)}
@@ -283,6 +300,7 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
             "missed": int(skipped[e]),
             "cycle_us": (int(wake[e]) - int(wake[c])) / 1e3 if c >= 0 else None,
             "phases_us": spent,
+            "run_queue_wait_us": float(waited[i]) / 1e3 if waited[i] >= 0 else None,
             "doing": (max(known)[1] if known else None) if c >= 0 else "starting the loop",
         })
     longest.sort(key=lambda x: (-x["missed"], -(x["cycle_us"] or 0.0)))

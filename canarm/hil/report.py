@@ -107,7 +107,7 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
     simulated_s = float(result.t_s[-1]) + run.period_ns / 1e9 if len(result.t_s) else 0.0
     possible = bus_cycles + run.missed
     missed = attribute(run.probe, wake, np.frombuffer(rec.missed_before, dtype=np.int64), rec.phases_ns,
-                       run.period_ns, run.t0_ns)
+                       run.period_ns, run.t0_ns, rec.runq_ns if len(rec.runq_ns) else None)
     for k in ("host", "own", "unattributed"):
         missed[f"{k}_percent"] = 100.0 * missed[k] / possible if possible and missed[k] is not None else None
     window = (run.t0_ns - run.period_ns, int(wake[-1]) + run.period_ns) if wake.size else None
