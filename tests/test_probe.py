@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from canarm.hil.probe import PHASES, HostProbe, ProbeRecord, attribute, probe_summary, probe_threshold_ns, run_probe
+from canarm.hil.probe import PHASES, WAKING, HostProbe, ProbeRecord, attribute, probe_summary, probe_threshold_ns, run_probe
 from canarm.hil.verdict import OWN_MISS_LIMIT_PERCENT, run_verdict, with_missed
 
 P = 1_000_000  # 1 ms
@@ -30,7 +30,9 @@ def test_the_probe_loop_sleeps_to_a_deadline_grid_and_is_never_early() -> None:
     assert d.size == 50 and (late >= 0).all()
     steps = np.diff(d)
     assert (steps % P == 0).all() and (steps >= P).all()
-    assert int(steps.sum() // P) - d.size + 1 == skipped  # every skipped deadline is counted
+    # every skipped deadline is counted: those between the wake-ups, and those the last one overslept
+    between = int(steps.sum() // P) - d.size + 1
+    assert between <= skipped <= between + int(late[-1] // P)
 
 
 def test_the_probe_process_records_until_stopped(tmp_path: Path) -> None:
@@ -88,7 +90,7 @@ def test_a_miss_is_host_when_the_probe_was_late_in_the_same_window_else_own() ->
     worst = m["longest_own"]
     assert [x["cycle"] for x in worst] == [49, 39]  # the overrunning cycles, most missed first
     assert worst[1]["doing"] == "records" and worst[1]["phases_us"]["records"] == 1800.0
-    assert set(worst[0]["phases_us"]) == set(PHASES) and worst[0]["missed"] == 3
+    assert set(worst[0]["phases_us"]) == {*PHASES, WAKING} and worst[0]["missed"] == 3
 
 
 def test_a_stall_that_began_before_the_window_and_reached_into_it_counts() -> None:
@@ -179,3 +181,19 @@ def test_a_miss_is_host_when_the_loop_waited_on_its_own_run_queue() -> None:
     assert (m["host"], m["own"]) == (2, 1)
     assert m["host_events_by"] == {"probe": 0, "run_queue": 1}
     assert m["longest_own"][0]["run_queue_wait_us"] == 100.0
+
+
+def test_a_wake_up_that_came_late_is_judged_on_its_own_window() -> None:
+    """The loop slept through a 5 ms stall: its wake-up for cycle 20 came 5 ms late, and the
+    skip shows on cycle 21 (the scheduler counts deadlines already past when it comes to wait).
+    The window starts at cycle 20's deadline, so a probe stall there makes it the host's; with
+    the probe on time it is own, and what the cycle was doing is waking up."""
+    wake, missed, phases = _loop({21: 5})
+    wake[20] += 5_000_000
+    t0 = T0 + 10 * P
+    m = attribute(_probe({31: 4_000_000}), wake, missed, phases, P, t0)  # deadline 30 is cycle 20's
+    assert (m["host"], m["own"]) == (5, 0)
+    m = attribute(_probe({}), wake, missed, phases, P, t0)
+    assert (m["host"], m["own"]) == (0, 5)
+    assert m["longest_own"][0]["cycle"] == 20 and m["longest_own"][0]["doing"] == WAKING
+    assert m["longest_own"][0]["phases_us"][WAKING] == pytest.approx(5005.0)

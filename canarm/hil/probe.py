@@ -223,6 +223,9 @@ def probe_cpu(ctrl_cpu: int | None, sim_cpu: int | None) -> int | None:
 
 # ---------------------------------------------------------------------------- attribution
 PHASES = ("waiting for feedback", "the law", "sending", "records")
+#: What a miss can be doing besides the cycle's phases: the wake-up before the cycle came late
+#: (the loop was asleep or spinning to its deadline, and got its CPU, or the GIL, late).
+WAKING = "waking up"
 
 
 def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phases_ns: Any, period_ns: int,
@@ -245,7 +248,12 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
     thr = probe_threshold_ns(period_ns)
     events = np.flatnonzero(skipped > 0)
     total = int(skipped.sum())
-    starts = np.where(events > 0, wake[np.maximum(events - 1, 0)], t0_ns - period_ns)
+    # Each wake-up's deadline, on the grid: every wake-up takes one deadline, every miss skips one.
+    deadline = t0_ns + (np.arange(wake.size, dtype=np.int64) + np.cumsum(skipped)) * period_ns
+    woke_late = wake - deadline
+    # The window of an overrun before cycle e: from the deadline of cycle e − 1 (a stall in the
+    # sleep before it makes that wake-up late, and the skip shows one cycle on) to the wake-up of e.
+    starts = np.where(events > 0, deadline[np.maximum(events - 1, 0)], t0_ns - period_ns)
     ends = wake[events]
     out: dict[str, Any] = {"total": total, "host": None, "own": None, "unattributed": total,
                            "host_events": None, "own_events": None, "host_events_by": None, "threshold_us": thr / 1e3,
@@ -271,8 +279,9 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
     waited = np.full(events.size, -1, dtype=np.int64)
     if runq_ns is not None and len(runq_ns) and events.size:
         rq = np.asarray(runq_ns, dtype=np.int64)
+        # read after each SYNC: from the SYNC of e − 2 to that of e covers the window
         ok = (events > 0) & (events < rq.size)
-        waited[ok] = rq[events[ok]] - rq[events[ok] - 1]
+        waited[ok] = rq[events[ok]] - rq[np.maximum(events[ok] - 2, 0)]
         host = host | (waited > thr)
         covered = covered | (waited > thr)
     own = ~host & covered
@@ -292,7 +301,8 @@ def attribute(probe: ProbeRecord | None, wake_ns: Any, missed_before: Any, phase
         e = events[i]
         c = int(e) - 1  # the cycle that overran
         row = ph[c] if 0 <= c < ph.shape[0] else np.full(len(PHASES), -1)
-        spent = {name: (float(x) / 1e3 if x >= 0 else None) for name, x in zip(PHASES, row)}
+        spent = {WAKING: float(woke_late[c]) / 1e3 if c >= 0 else None}
+        spent.update({name: (float(x) / 1e3 if x >= 0 else None) for name, x in zip(PHASES, row)})
         known = [(v, name) for name, v in spent.items() if v is not None]
         longest.append({
             "cycle": c,
