@@ -16,6 +16,7 @@ outputs are closed.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from array import array
 from collections import Counter
@@ -128,7 +129,8 @@ class ControlRecords:
     missed_before: array = field(default_factory=lambda: array("q"))  # deadlines skipped before it
     # ns in each of probe.PHASES (feedback wait, the law, sending, records), 4 per cycle
     phases_ns: array = field(default_factory=lambda: array("q"))
-    # the loop thread's time waiting on a run queue so far (schedstat), read after each SYNC
+    # time waiting on a run queue so far (schedstat), read after each SYNC: the loop thread's,
+    # plus the drives' thread's when they run in this process
     runq_ns: array = field(default_factory=lambda: array("q"))
 
 
@@ -239,7 +241,7 @@ def run_control(
             # Received straight from the buses: the injector changes what is sent, not what comes.
             rx = BusSet(buses, "canarm-ctrl-rx")
             try:
-                _hil(run, loop, rx, stop, check_peer, nodes, [m.handle for m in masters])
+                _hil(run, loop, rx, stop, check_peer, nodes, [m.handle for m in masters], peer)
             finally:
                 rx.close()
                 for inj in injectors:
@@ -259,13 +261,16 @@ def run_control(
     return run
 
 
-def _open_schedstat() -> int:
-    """This thread's /proc schedstat (time on the CPU, time waiting on a run queue, slices),
-    or -1 where there is none: the loop reads how long it waited for its CPU each cycle, so a
-    stall of the controller's own CPU (another task at its priority, the hypervisor) counts as
-    the host's, which a probe on the other CPU cannot see."""
+def _open_schedstat(tid: int | None = None) -> int:
+    """A thread's /proc schedstat (time on the CPU, time waiting on a run queue, slices): this
+    one's, or thread ``tid`` of this process; -1 where there is none.  The loop reads how long
+    it waited for its CPU each cycle, so a stall of the controller's own CPU (another task at its
+    priority, the hypervisor) counts as the host's, which a probe on the other CPU cannot see;
+    and, with the drives in a thread of this process (virtual), how long that thread waited for
+    its CPU: the loop cannot run while a thread that holds the GIL is kept off its CPU."""
     try:
-        return os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+        return os.open("/proc/thread-self/schedstat" if tid is None else f"/proc/self/task/{tid}/schedstat",
+                       os.O_RDONLY)
     except OSError:
         return -1
 
@@ -332,7 +337,7 @@ def _floors(run: ControlRun, bus: Any, cycles: int, opts: RealtimeOptions, stop:
 
 
 def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], bool], check_peer: Callable[[], None],
-         nodes: list[int], handlers: list[Callable[[Any], None]]) -> None:
+         nodes: list[int], handlers: list[Callable[[Any], None]], peer: Any = None) -> None:
     """The loop proper.  Errors end it with a forced safe stop; a stop request hands it to
     the controller's own shutdown (torque ramp, Shutdown, NMT stop).  ``handlers``: each bus's
     master's ``handle``, by the bus index `BusSet.recv` gives."""
@@ -363,6 +368,8 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
     runq = rec.runq_ns
     pread = os.pread
     runq_fd = _open_schedstat()
+    peer_tid = getattr(peer, "native_id", None) if isinstance(peer, threading.Thread) else None
+    peer_fd = _open_schedstat(peer_tid) if runq_fd >= 0 and peer_tid is not None else -1
     out = LoopOutputs(loop, rec.update_ns)  # (starts threads: before the first deadline is set)
     sched = DeadlineScheduler(period_ns, run.spin_ns)
     t0 = run.t0_ns = sched.deadline_ns  # bus time 0 is the first deadline
@@ -409,8 +416,11 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             t_bus = (wake - t0) / 1e9
             loop.sync(t_bus)
             t_synced = mono()
-            if runq_fd >= 0:
-                runq.append(int(pread(runq_fd, 64, 0).split()[1]))
+            if runq_fd >= 0:  # (while the feedback is on its way)
+                w = int(pread(runq_fd, 64, 0).split()[1])
+                if peer_fd >= 0:
+                    w += int(pread(peer_fd, 64, 0).split()[1])
+                runq.append(w)
             rec.sync_ns.append(wake)
             rec.sync_epoch.append(epoch)
             rec.missed_before.append(sched.last_missed)
@@ -467,8 +477,9 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
         run.forced_stop = True
     finally:
         run.hil_s = (mono() - t_start) / 1e9
-        if runq_fd >= 0:
-            os.close(runq_fd)
+        for fd in (runq_fd, peer_fd):
+            if fd >= 0:
+                os.close(fd)
         run.missed, run.overruns = sched.missed, sched.overruns
         if run.forced_stop:
             _force_safe_stop(loop, period_s, t0)
