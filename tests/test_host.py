@@ -394,8 +394,15 @@ def test_cpu_hog_burns_a_cpu_and_ends_with_the_block() -> None:
     with cpu_hog(None) as proc:
         time.sleep(0.1)
         before = _cpu_ticks(proc.pid)
-        time.sleep(0.4)
-        assert _cpu_ticks(proc.pid) - before >= 5  # ticks of 10 ms: it was running, not waiting
+        # 5 ticks of 10 ms of CPU: it runs, not waits (a sleeping process gets none).  How soon
+        # depends on how many others want the CPUs (at load 12 it got 1 tick in 0.4 s): wait
+        # for the ticks, not for a fixed time.
+        end = time.monotonic() + 30.0
+        while _cpu_ticks(proc.pid) - before < 5 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert _cpu_ticks(proc.pid) - before >= 5
+        state = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        assert state == "R", state  # runnable: it never sleeps
     assert proc.poll() is not None
 
 

@@ -338,7 +338,7 @@ class SimThread(threading.Thread):
     def run(self) -> None:
         try:
             with RealtimeSettings(enabled=self.rt, priority=self.priority, cpu=self.cpu, lock_memory=False,
-                                     manage_gc=False, switch_interval_s=None) as rts:  # the process's: the loop's
+                                     manage_gc=False) as rts:
                 self.result = run_sim(self.setup, self.bus, channel_name=self.channel_name, stop=self.stop_event.is_set,
                                       idle_timeout_s=0.0, on_ready=self.ready.set,
                                       settings=rts.as_list(), interface=self.interface, channel=self.channel)

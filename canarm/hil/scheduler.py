@@ -16,7 +16,6 @@ import ctypes.util
 import errno
 import gc
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -121,22 +120,12 @@ def default_cpus() -> tuple[int | None, int | None]:
     return cpus[-1], cpus[0]
 
 
-#: The GIL hand-over a real-time process asks for (CPython's default is 5 ms).  Measured, the
-#: paper scenario on virtual (drives in a thread), 60 s at 1 kHz: own misses "waiting for
-#: feedback" of 4.9 ms, the GIL held by the other thread for the whole default interval.
-GIL_SWITCH_INTERVAL_S = 100e-6
-
-
 @dataclass
 class RealtimeSettings:
     """Real-time settings for the calling thread, applied where permitted, restored after.
 
     Each is reported as applied or not, with the reason; none of them can fail a run.
-    ``gc``: ``gc.freeze()`` + ``gc.disable()`` (process-wide); ``mlockall``: process-wide;
-    ``gil_switch``: ``sys.setswitchinterval(switch_interval_s)`` (process-wide): a thread that
-    wants the GIL (the loop back from its sleep, a frame received) waits for the thread holding
-    it (the drives' thread on ``virtual``, the output writer) at most this long, instead of
-    CPython's 5 ms.
+    ``gc``: ``gc.freeze()`` + ``gc.disable()`` (process-wide); ``mlockall``: process-wide.
     Use as a context manager around the loop (``enabled=False`` records that none was asked).
     """
 
@@ -145,7 +134,6 @@ class RealtimeSettings:
     cpu: int | None = None
     lock_memory: bool = True
     manage_gc: bool = True
-    switch_interval_s: float | None = GIL_SWITCH_INTERVAL_S  # None: leave CPython's
     settings: list[Setting] = field(default_factory=list)
     _restore: list[Callable[[], None]] = field(default_factory=list, repr=False)
 
@@ -167,8 +155,6 @@ class RealtimeSettings:
         self._timer_slack()
         if self.manage_gc:
             self._gc()
-        if self.switch_interval_s is not None:
-            self._switch_interval()
         if self.lock_memory:
             self._mlock()
         return self.settings
@@ -245,12 +231,6 @@ class RealtimeSettings:
                 gc.enable()
 
         self._restore.append(undo)
-
-    def _switch_interval(self) -> None:
-        old = sys.getswitchinterval()
-        sys.setswitchinterval(self.switch_interval_s)
-        self.settings.append(Setting("gil_switch", True, f"{sys.getswitchinterval() * 1e6:g} us (was {old * 1e6:g} us)"))
-        self._restore.append(lambda: sys.setswitchinterval(old))
 
     def _mlock(self) -> None:
         libc = _libc()
