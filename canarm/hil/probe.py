@@ -4,8 +4,9 @@ period.  It does no work, so when it is late the host was stalling (a hypervisor
 interrupt storm, another process at its priority), not canarm.
 
 `attribute` then tells each missed cycle of the control loop apart: ``host`` when the probe was
-also late by more than `probe_threshold_ns` in the same window (the overrunning cycle, from its
-wake-up to the next wake-up), ``own`` when it was not.  Both sides read CLOCK_MONOTONIC in
+also late by more than `probe_threshold_ns` in the same window (from the deadline of the last
+cycle that ran to the next wake-up), or the loop waited that long on its run queue, ``own`` when
+neither.  Both sides read CLOCK_MONOTONIC in
 integer nanoseconds (``time.monotonic_ns``), one clock for every process of the machine, so the
 probe's deadlines and the loop's wake-ups are compared as they are, with no offset.
 
