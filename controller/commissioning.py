@@ -18,9 +18,18 @@ NMT start and the CiA 402 enable sequence come after, from the loop.
 :class:`Commissioner` runs the plan for one drive as a step machine on bus time: no
 threads, no waiting, one SDO transfer in flight (a server has one channel).  ``step(t)``
 returns the requests to send on 0x600 + n; ``on_response(data)`` takes what came on 0x580 + n.
-Each transfer has a timeout and ``retries`` more attempts; a timeout or abort is a
+Each transfer has a timeout (500 ms by default: CANopenNode's client default; python-canopen
+waits 300 ms) and ``retries`` more attempts; a timeout or abort is a
 :class:`CommissioningError` of one line naming the node, the object (index:sub and its
 EDS name), the abort code and its meaning (``flush()`` then gives the client's abort).
+
+A timed-out attempt is aborted (0x05040000), and the retry goes out only after one more
+timeout of quiet: SDO carries no transaction id, so an answer that comes in that time is the
+late answer of the attempt given up on and is dropped, never taken as the retry's (its
+lateness is measured and named if the transfer fails).  Answers to other requests are
+dropped too (:class:`~controller.sdo_client.SdoTransfer` matches object and step).  An
+expedited upload carrying more bytes than the object (a U32 for a U16, or the size not
+indicated) is cut to the object's size, as python-canopen's client does.
 """
 
 from __future__ import annotations
@@ -129,7 +138,7 @@ class Commissioner:
     """Runs a :class:`DrivePlan` against one drive, on bus time."""
 
     plan: DrivePlan
-    timeout_s: float = 0.05
+    timeout_s: float = 0.5
     retries: int = 1
     found: Found | None = None
     written: list[tuple[int, int, str, Any]] = field(default_factory=list)
@@ -142,6 +151,9 @@ class Commissioner:
     _transfer: SdoTransfer | None = None
     _sent_s: float = 0.0
     _attempts: int = 0
+    _quiet_until: float | None = None  # a timed-out attempt's late answer is awaited, then dropped
+    _late_s: float | None = None  # how late the latest such answer came after its request
+    strays: int = 0  # answers dropped: late ones, or ones to another request
     _now: float = 0.0
     _outbox: list[bytes] = field(default_factory=list)
 
@@ -203,6 +215,11 @@ class Commissioner:
         tr = self._transfer
         if tr is None:
             return []  # late or duplicate answer to a transfer already over
+        if self._quiet_until is not None:  # the attempt given up on answers late: never the retry's answer
+            self.strays += 1
+            self._late_s = t_s - self._sent_s
+            return self.flush()
+        strays = tr.strays
         try:
             nxt = tr.on_response(data)
         except SdoTransferError as exc:
@@ -215,22 +232,32 @@ class Commissioner:
         elif tr.done:
             self._transfer = None
             self._advance(tr.value)
+        elif tr.strays != strays:
+            self.strays += 1
         return self.flush()
 
     def step(self, t_s: float) -> list[bytes]:
         """The clock: retry or give up a transfer whose answer is late."""
         self._now = t_s
         tr = self._transfer
-        if tr is not None and t_s - self._sent_s > self.timeout_s + 1e-12:
+        if tr is None:
+            return self.flush()
+        if self._quiet_until is not None:
+            if t_s >= self._quiet_until - 1e-12:
+                self._quiet_until = None
+                self._attempts += 1
+                self._send(tr.first())
+        elif t_s - self._sent_s > self.timeout_s + 1e-12:
             tr.abort(SdoAbortCode.TIMEOUT)  # CiA 301: the client aborts a transfer it gives up
             self._outbox.append(tr.abort_request or b"")
             if self._attempts <= self.retries:
-                self._attempts += 1
-                self._send(tr.first())
+                self._quiet_until = t_s + self.timeout_s  # then the retry (see the module's docstring)
             else:
+                late = (f"; an answer came {self._late_s * 1e3:.0f} ms after its request: raise "
+                        f"drives.{self.node}.sdo_timeout_ms" if self._late_s is not None else "")
                 raise self._fail(f"{self._where(tr.index, tr.sub)}: no answer within {self.timeout_s * 1e3:g} ms "
                                  f"({self.retries + 1} attempts; abort 0x{SdoAbortCode.TIMEOUT:08X}, "
-                                 f"{abort_meaning(SdoAbortCode.TIMEOUT)})")
+                                 f"{abort_meaning(SdoAbortCode.TIMEOUT)}{late})")
         return self.flush()
 
     def flush(self) -> list[bytes]:
@@ -251,6 +278,8 @@ class Commissioner:
         result: Any = None
         if raw is not None and isinstance(op, _Read):
             var = self._var(op.index, op.sub)
+            if var is not None and var.fixed_size and len(raw) > len(var) // 8:
+                raw = raw[:len(var) // 8]  # a U32 for a U16, or an expedited size not indicated
             try:
                 result = var.decode_raw(raw) if var is not None else raw
             except ObjectDictionaryError as exc:  # python-canopen's size mismatch
@@ -268,6 +297,7 @@ class Commissioner:
         self._op = op
         self.transfers += 1
         self._attempts = 1
+        self._late_s = None
         if isinstance(op, _Read):
             self._transfer = SdoTransfer(op.index, op.sub)
         else:

@@ -7,8 +7,13 @@ clock; the commissioning step machine (:mod:`controller.commissioning`) owns tim
 retries, so lockstep runs stay deterministic and real-time runs never block.
 
 A refusal by the server is :class:`SdoTransferError` with its abort code; a response that
-does not fit the transfer (wrong toggle, wrong index, unknown specifier) ends it with an
-abort that the client sends (``abort_request``), as CiA 301 asks.
+breaks the transfer (wrong toggle, unknown specifier, too many bytes) ends it with an abort
+that the client sends (``abort_request``), as CiA 301 asks.  A response that answers another
+request -- another object, or another step of a transfer, as a late answer to an attempt the
+client gave up on is -- is not this transfer's: ``on_response`` leaves the transfer as it was
+and counts it in ``strays`` (SDO has no transaction id, so the object and the step are all a
+client can match on; the commissioning step machine waits out such late answers before it
+retries).
 """
 
 from __future__ import annotations
@@ -48,6 +53,8 @@ class SdoTransfer:
         self._size: int | None = None
         self._offset = 0
         self._segmented = False  # an upload's initiate response has announced segments
+        self.size: int | None = None  # the size the server indicated (None: not indicated)
+        self.strays = 0  # responses that answered another request, left alone
 
     @property
     def upload(self) -> bool:
@@ -59,6 +66,7 @@ class SdoTransfer:
         self._toggle, self._buffer, self._size, self._offset = 0, bytearray(), None, 0
         self._segmented = False
         self.abort_request = None
+        self.size = None
         if self.data is None:
             return ps.encode_request(ps.InitiateUpload(self.index, self.sub))
         if 0 < len(self.data) <= ps.EXPEDITED_DATA_MAX:
@@ -71,12 +79,15 @@ class SdoTransfer:
         return SdoTransferError(self.index, self.sub, int(code), by_server=False)
 
     def on_response(self, raw: bytes | bytearray) -> bytes | None:
-        """The next request, or None when the transfer is complete; SdoTransferError if it failed."""
+        """The next request, or None when the transfer is complete (``done``) or the response
+        answered another request (``strays`` counts it); SdoTransferError if it failed."""
         try:
             msg = ps.decode_response(raw)
         except ps.SdoFrameError:
             raise self.abort(SdoAbortCode.COMMAND) from None
         if isinstance(msg, ps.Abort):
+            if (msg.index, msg.sub) != (self.index, self.sub):
+                return self._stray()  # a refusal of another object: a late answer
             raise SdoTransferError(self.index, self.sub, msg.code, by_server=True)
         if self.upload:
             return self._upload(msg)
@@ -85,10 +96,18 @@ class SdoTransfer:
     def _mux_ok(self, msg: ps.UploadResponse | ps.DownloadResponse) -> bool:
         return msg.index == self.index and msg.sub == self.sub
 
+    def _stray(self) -> None:
+        """A response that answers another request: counted, the transfer unchanged."""
+        self.strays += 1
+        return None
+
     def _upload(self, msg: ps.SdoResponse) -> bytes | None:
-        if isinstance(msg, ps.UploadResponse) and not self._segmented:
-            if not self._mux_ok(msg):
-                raise self.abort(SdoAbortCode.COMMAND)
+        if isinstance(msg, (ps.DownloadResponse, ps.DownloadSegmentResponse)):
+            return self._stray()  # the answer to a download: not this upload's
+        if isinstance(msg, ps.UploadResponse) and (self._segmented or not self._mux_ok(msg)):
+            return self._stray()  # another object's, or this one's initiate answered twice
+        if isinstance(msg, ps.UploadResponse):
+            self.size = msg.size
             if msg.expedited:
                 self.value, self.done = bytes(msg.data), True
                 return None
@@ -110,14 +129,18 @@ class SdoTransfer:
                 self.value, self.done = bytes(self._buffer), True
                 return None
             return ps.encode_request(ps.UploadSegment(self._toggle))
+        if isinstance(msg, ps.UploadSegmentResponse):
+            return self._stray()  # a segment before this upload has any: an earlier attempt's
         raise self.abort(SdoAbortCode.COMMAND)
 
     def _download(self, msg: ps.SdoResponse) -> bytes | None:
         data = self.data
         assert data is not None
-        if isinstance(msg, ps.DownloadResponse) and self._offset == 0 and self._toggle == 0:
-            if not self._mux_ok(msg):
-                raise self.abort(SdoAbortCode.COMMAND)
+        if isinstance(msg, (ps.UploadResponse, ps.UploadSegmentResponse)):
+            return self._stray()  # the answer to an upload: not this download's
+        if isinstance(msg, ps.DownloadResponse) and not (self._offset == 0 and self._toggle == 0 and self._mux_ok(msg)):
+            return self._stray()  # another object's, or this one's initiate answered twice
+        if isinstance(msg, ps.DownloadResponse):
             if 0 < len(data) <= ps.EXPEDITED_DATA_MAX:
                 self.done = True
                 return None
@@ -130,6 +153,8 @@ class SdoTransfer:
                 self.done = True
                 return None
             return self._next_segment()
+        if isinstance(msg, ps.DownloadSegmentResponse):
+            return self._stray()  # a segment acknowledged before any was sent: an earlier attempt's
         raise self.abort(SdoAbortCode.COMMAND)
 
     def _next_segment(self) -> bytes:

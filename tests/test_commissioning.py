@@ -166,8 +166,11 @@ def test_client_transfers_against_server() -> None:
     assert err.value.code == SdoAbortCode.LENGTH_TOO_HIGH and err.value.by_server
     tr = SdoTransfer(0x1008, 0)
     tr.first()
-    with pytest.raises(SdoTransferError) as err:  # an upload answered by a download response
-        tr.on_response(ps.encode_response(ps.DownloadResponse(0x1008, 0)))
+    # an upload answered by a download response: the answer to another request, left alone
+    assert tr.on_response(ps.encode_response(ps.DownloadResponse(0x1008, 0))) is None
+    assert not tr.done and tr.strays == 1 and tr.abort_request is None
+    with pytest.raises(SdoTransferError) as err:  # an unknown specifier breaks the transfer
+        tr.on_response(bytes([0xE0]) + bytes(7))
     assert err.value.code == SdoAbortCode.COMMAND and tr.abort_request is not None
 
 

@@ -425,7 +425,7 @@ class DriveSetup(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
                          ...], Meta(
         extra={"form": "a list of [index, sub, value]"},
         description="extra SDO writes after the configuration, in order")] = ()
-    sdo_timeout_ms: Annotated[float, Meta(gt=0, description="each SDO transfer's timeout, ms")] = 50.0
+    sdo_timeout_ms: Annotated[float, Meta(gt=0, description="each SDO transfer's timeout, ms (CANopenNode's client: 500)")] = 500.0
     sdo_retries: Annotated[int, Meta(ge=0, le=100, description="more attempts after a timeout")] = 1
     mode_timeout_s: Annotated[float, Meta(gt=0, description="how long 0x6061 may take to follow 0x6060, s")] = 0.5
 
