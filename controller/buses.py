@@ -105,6 +105,17 @@ class MasterGroup:
         m, local = self._joint[j]
         m.configure(local, plan, found)
 
+    def rebooted(self, j: int) -> None:
+        m, local = self._joint[j]
+        m.rebooted(local)
+
+    @property
+    def bootups(self) -> list[tuple[float, int]]:
+        return [(t, off + j) for m, off in zip(self.masters, self._offsets) for t, j in m.bootups]
+
+    def take_bootups(self) -> list[tuple[float, int]]:
+        return sorted((t, off + j) for m, off in zip(self.masters, self._offsets) for t, j in m.take_bootups())
+
     def torques_Nm(self, raws: Sequence[int]) -> list[float]:
         out: list[float] = []
         for m, off, n in zip(self.masters, self._offsets, self._sizes):
@@ -217,6 +228,10 @@ class MasterGroup:
     @property
     def booted(self) -> list[bool]:
         return self._cat("booted")
+
+    @property
+    def nmt_states(self) -> list:
+        return self._cat("nmt_states")
 
     @property
     def last_controlwords(self) -> list[int]:

@@ -76,6 +76,7 @@ class CanMaster:
         self.heartbeat_s: list[float | None] = [None] * n  # last heartbeat (or boot-up) received
         self.nmt_states: list[pf.NmtState | None] = [None] * n
         self.booted = [False] * n
+        self.bootups: list[tuple[float, int]] = []  # (receipt time, joint) of each boot-up, unread
         self.emcy: list[tuple[float, int, pf.Emcy]] = []  # (receipt time, joint, frame), unread
         self.sdo_inbox: list[list[bytes]] = [[] for _ in range(n)]  # SDO responses, unread
         self.sdo_listening = [False] * n  # a commissioning of drive j waits for its answers
@@ -141,6 +142,18 @@ class CanMaster:
             simple = objects == ((0x6040, 0), (0x6071, 0))  # today's RPDO1: one pack call, no template
             out.append((f"RPDO{number}", cob, codec.codec.pack, simple, template, cw_i, tq_i))
         self._rpdo_out[j] = tuple(out)
+
+    def rebooted(self, j: int) -> None:
+        """Drive ``j`` reset itself: what the master knew of it is gone (its state, its
+        feedback), and it gets no RPDO until it is commissioned again (`configure`)."""
+        self.states[j] = None
+        self.fresh[j] = False
+        self._rpdo_out[j] = ()
+
+    def take_bootups(self) -> list[tuple[float, int]]:
+        """The boot-ups received since the last call, as (receipt time, joint)."""
+        out, self.bootups = self.bootups, []
+        return out
 
     def _rescale(self) -> None:
         self._rad_per_count = [sc.counts_to_rad(1) for sc in self.scalings]
@@ -262,6 +275,7 @@ class CanMaster:
                 self.nmt_states[j] = hb.state
                 if hb.state is pf.NmtState.BOOTUP:
                     self.booted[j] = True
+                    self.bootups.append((self.now_s, j))
                 kind = "HEARTBEAT"
             elif cid in self._joint_of_emcy:
                 j = self._joint_of_emcy[cid]

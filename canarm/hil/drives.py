@@ -101,6 +101,9 @@ def run_sim(
         tx_buses = [FaultInjector(b, s.faults, "drive", s.seed,
                                   lambda: (time.monotonic_ns() - first_sync[0]) / 1e9 if first_sync else 0.0, injected)
                     for b in raw_buses]
+    resetters = [(i, b) for i, b in enumerate(tx_buses) if any(f.kind == "reset" for f in s.faults)]
+    if resetters:
+        from ..run.faults import reset_node_frame
     sim_nodes = [SimBusNode(b, sim, name, i if several else None) for i, (b, name) in enumerate(zip(tx_buses, names))]
     kinds = kind_table(nodes)
     tx: Counter = Counter()
@@ -214,6 +217,10 @@ def run_sim(
                         handle(cid, msg.data, ts, None, False, i)
                     else:
                         handle(cid, msg.data, ts)
+            for i, inj in resetters:  # a drive that resets itself (faults kind reset)
+                for node in inj.resets_due():
+                    handle(0x000, reset_node_frame(node), ts, None, False, i) if several else \
+                        handle(0x000, reset_node_frame(node), ts)
             if tick is not None:
                 tick(ts)
             if idle_ns is not None and last_sync is not None and t - last_sync > idle_ns:

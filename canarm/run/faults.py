@@ -4,7 +4,11 @@ bus does to them.
 Each side of a run (the controller, the drives) sends through its own `FaultInjector`, which
 applies the scenario's ``faults:`` to the frames that side sends: drop, delay, duplicate,
 reorder, corrupt (bit flips), wrong length, error frames, bus-off (the node's transmitter
-silent for an interval, error frames on the bus) and a cut link (both sides silent).  Random
+silent for an interval, error frames on the bus) and a cut link (both sides silent).  One
+kind is not about frames: ``reset``, a drive that resets itself at ``t_start_s`` (a watchdog
+reset, a brown-out).  The drives' runner asks `FaultInjector.resets_due` each cycle and puts
+those drives through the reset-node path of their firmware: nothing of it is on the bus but
+the drive's boot-up message, as on a real one.  Random
 choices come from a generator seeded by the scenario seed, the side and the fault's index, so
 a run is as deterministic with faults as without.  Every injected event is appended to
 ``events`` as ``{t_s, source: "injector", node, kind, detail}``.
@@ -12,8 +16,8 @@ a run is as deterministic with faults as without.  Every injected event is appen
 A fault, as written in a scenario::
 
     - kind: drop            # drop | delay | duplicate | reorder | corrupt | wrong_length |
-                            # error_frame | bus_off | cut
-      frames: [TPDO1]       # frame kinds (SYNC RPDO1 TPDO1 TPDO2 NMT HEARTBEAT EMCY), default all
+                            # error_frame | bus_off | cut | reset
+      frames: [TPDO1]       # frame kinds (SYNC RPDO1 TPDO1 TPDO2 NMT HEARTBEAT EMCY SDO), default all
       nodes: [2]            # node ids (SYNC and NMT have none), default all
       from: drive           # whose frames: controller | drive | both (default)
       probability: 0.01     # per matching frame (default 1)
@@ -34,14 +38,17 @@ from typing import Callable, Sequence
 import can
 
 from protocol.errors import ProtocolError
-from protocol.frames import Function, classify
+from protocol.frames import Function, Nmt, NmtCommand, classify, encode_nmt
 from protocol.message import Frame
 
 from ..scenario import schema  # a fault's keys, kinds and defaults: schema.Fault
 
 
 def frame_kind(arbitration_id: int) -> tuple[str, int | None]:
-    """Our protocol's name for a COB-ID, and its node (None for SYNC and NMT)."""
+    """Our protocol's name for a COB-ID, and its node (None for SYNC and NMT).  ``SDO`` is
+    both directions of node n's default channel (0x580 + n answers, 0x600 + n requests)."""
+    if 0x580 < arbitration_id < 0x600 or 0x600 < arbitration_id < 0x680:
+        return "SDO", arbitration_id & 0x7F
     try:
         function, node = classify(arbitration_id)
     except ProtocolError:
@@ -134,6 +141,21 @@ class FaultInjector(can.BusABC):
                     late.timestamp = max(msg.timestamp, now_s)
                     self.bus.send(late)
 
+    def resets_due(self, now_s: float | None = None) -> list[int]:
+        """The drives whose ``reset`` fault is due (each fault once), on the drives' side."""
+        if self.side != "drive":
+            return []
+        now = self.clock() if now_s is None else now_s
+        out: list[int] = []
+        for f in self.faults:
+            if f.kind == "reset" and f.injected == 0 and f.t_start_s <= now + 1e-12:
+                f.injected = 1
+                for node in sorted(f.nodes or ()):
+                    out.append(node)
+                    self._event(now, node, "reset", f"node {node} resets itself (a watchdog reset, a brown-out): "
+                                "reset node, boot-up")
+        return out
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         now = self.clock()
         self.pump(now)
@@ -146,7 +168,7 @@ class FaultInjector(can.BusABC):
             return
         duplicate = False
         for f, rng in zip(self.faults, self._rng):
-            if not (f.active(now) and f.matches(self.side, kind, node)):
+            if f.kind == "reset" or not (f.active(now) and f.matches(self.side, kind, node)):
                 continue
             if f.kind in ("cut", "bus_off"):
                 end = f.t_end_s if f.t_end_s is not None else math.inf
@@ -215,4 +237,9 @@ def _with_data(msg: can.Message, data: bytes) -> can.Message:
                        timestamp=msg.timestamp, channel=msg.channel, is_rx=msg.is_rx)
 
 
-__all__ = ["FaultInjector", "frame_kind"]
+#: What a drive that resets itself goes through: its firmware's reset-node path (CiA 301).
+def reset_node_frame(node: int) -> bytes:
+    return encode_nmt(Nmt(NmtCommand.RESET_NODE, node))
+
+
+__all__ = ["FaultInjector", "frame_kind", "reset_node_frame"]

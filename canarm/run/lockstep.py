@@ -23,7 +23,7 @@ from firmware_sim.node import SimBusNode
 
 from ..interrupt import StopFlag
 from ..scenario import Scenario
-from .faults import FaultInjector
+from .faults import FaultInjector, reset_node_frame
 from .lockbus import LockstepBus
 from .loop import ControllerLoop
 from .records import BringupError, RunError, RunResult
@@ -62,6 +62,7 @@ def run_lockstep(
     clock = _Clock()
     injected: list[dict] = []
     injectors = []
+    drive_injectors: list[FaultInjector] = []
     several = len(channels) > 1
     try:
         ctrl_buses, sim_buses = [p[0] for p in pairs], [p[1] for p in pairs]
@@ -69,6 +70,7 @@ def run_lockstep(
             ctrl_buses = [FaultInjector(b, s.faults, "controller", s.seed, clock, injected) for b in ctrl_buses]
             sim_buses = [FaultInjector(b, s.faults, "drive", s.seed, clock, injected) for b in sim_buses]
             injectors = [*ctrl_buses, *sim_buses]
+            drive_injectors = sim_buses if any(f.kind == "reset" for f in s.faults) else []
         nodes = [SimBusNode(b, sim, name, i if several else None) for i, (b, name) in enumerate(zip(sim_buses, channels))]
         loop = ControllerLoop(setup, ctrl_buses if several else ctrl_buses[0], out_dir, adaptive=adaptive,
                               channel_name=channels if several else channels[0], progress=progress, label=label,
@@ -94,6 +96,10 @@ def run_lockstep(
         t = clock.now = loop.c * period
         for inj in injectors:
             inj.pump(t)
+        if drive_injectors:
+            for i, inj in enumerate(drive_injectors):  # a drive that resets itself (faults kind reset)
+                for node in inj.resets_due(t):
+                    sim.handle(0x000, reset_node_frame(node), t, None, False, i)
         loop.sync(t)
         if exact:
             for i, (node, m) in enumerate(pairs_io):

@@ -95,7 +95,8 @@ class ControllerLoop:
         self._enable_words = [ControlCommand.ENABLE_OPERATION] * n
         m.master_node = s.master.node_id
         m.heartbeat_period_s = s.master.heartbeat_ms / 1e3
-        self.bringup = Bringup(m, c.bringup_timeout_s, self._event, commissioners(s))
+        self.bringup = Bringup(m, c.bringup_timeout_s, self._event, commissioners(s),
+                               boot_timeout_s=s.master.boot_timeout_s, reset_on_start=s.master.reset_on_start)
         self.supervisor = Supervisor(m, c.heartbeat_timeout_ms / 1e3, c.max_missed_feedback, self._event,
                                      emcy_policy=c.on_emcy_warning, period_s=self.period_s, events=self.events,
                                      record_feedback_loss=s.drive.watchdogs == "record")
@@ -131,6 +132,11 @@ class ControllerLoop:
             self.interrupt(self.stop.reason or "interrupted")
         emcy = self.supervisor.drain_emcy()
         phase = self.phase
+        if self.master.bootups and phase in (Phase.ENABLE, Phase.RUN, Phase.RECOVER):
+            self._rebooted(t_bus)
+            if self.phase is not phase:  # quick-stopped: this cycle's RPDOs are sent
+                self.c += 1
+                return
         if phase is Phase.BOOT:
             if self.bringup.boot(t_bus):
                 self._enter(Phase.CONFIGURE, t_bus)
@@ -143,12 +149,16 @@ class ControllerLoop:
                     for node, sc, t in zip(self.master.nodes, self.master.scalings, self.master.max_torques_Nm)}
                 self._enter(Phase.ENABLE, t_bus)
         elif phase is Phase.ENABLE:
+            if self.bringup.again and self.bringup.recommission(t_bus):
+                self.bringup.restart(t_bus)
             if self.bringup.enable(t_bus, self._zeros):  # this feedback is the trajectory's t = 0
                 self._start_trajectory(t_bus)
                 self._control(t_bus, measured_period_s, emcy)
         elif phase is Phase.RUN:
             self._control(t_bus, measured_period_s, emcy)
         elif phase is Phase.RECOVER:
+            if self.bringup.again and self.bringup.recommission(t_bus):
+                self.bringup.restart(t_bus)  # the re-enable's timeout from the drive's NMT start
             done = self.bringup.reenable(t_bus, self._zeros)
             if done:
                 self._event(t_bus, None, "recovered", "every drive re-enabled; control resumes")
@@ -215,6 +225,28 @@ class ControllerLoop:
         else:
             self._stop_reason = f"{kind}: {detail}"
             self._enter(Phase.SHUTDOWN, t_bus)
+
+    def _rebooted(self, t_bus: float) -> None:
+        """A boot-up past NMT start: the drive reset itself (a watchdog, a brown-out) and is
+        pre-operational with its power-on dictionary; its joint has no torque.  Every drive is
+        quick-stopped (the arm must not follow the trajectory with a limp joint).  Where the
+        scenario allows recovery (``controller.recovery``), that drive is commissioned again,
+        NMT-started and every drive re-enabled, as after any quick stop; otherwise the run stops
+        with the reboot as its reason.  Either way it gets no RPDO while it is not operational.
+        During the enable sequence the drive is commissioned again and the sequence goes on."""
+        phase = self.phase
+        again = phase is Phase.ENABLE or (phase is Phase.RECOVER) or (self._recovery and self._recoveries_left > 0)
+        js = self.bringup.rebooted(t_bus, commission=again)
+        nodes = ", ".join(str(self.master.nodes[j]) for j in js)
+        what = (f"node {nodes} sent a boot-up while {phase.value}: the drive reset itself and is pre-operational "
+                "with its power-on values")
+        if phase is Phase.RUN:
+            self.quick_stop(t_bus, self.master.nodes[js[0]], "drive_rebooted",
+                            what + ("; commissioning it again" if again else "; no recovery (controller.recovery)"))
+        else:
+            self._event(t_bus, self.master.nodes[js[0]], "drive_rebooted", what + "; commissioning it again")
+            if phase is Phase.RECOVER:
+                self.bringup.restart(t_bus)
 
     def fail(self, status: str, message: str) -> None:
         self.result.status = status
@@ -289,6 +321,7 @@ class ControllerLoop:
         self.records.into(r, self.setup.model.n_joints, len(self.setup.names))
         r.resets = self.ctl.resets
         r.projections, r.inconsistent_cycles = self.ctl.projections, self.ctl.inconsistent_cycles
+        r.drives_found = {node: d.as_dict() for node, d in zip(self.master.nodes, self.bringup.found)}
         r.bus_frames = self.master.frame_counts()
         r.bus_frame_lengths = dict(self.master.tx + self.master.rx)
         masters = self.master.masters if isinstance(self.master, MasterGroup) else [self.master]

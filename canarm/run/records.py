@@ -38,6 +38,7 @@ class RunResult:
     bringup_cycles: int = 0
     commissioning_s: dict = field(default_factory=dict)  # node -> bus seconds its commissioning took
     drive_scaling: dict = field(default_factory=dict)  # node -> the scaling the master read from the drive
+    drives_found: dict = field(default_factory=dict)  # node -> how bring-up found it (bringup.Discovery)
     resets: int = 0
     wall_s: float = 0.0
     status: str = "completed"

@@ -138,7 +138,9 @@ def build_report(result: RunResult, baseline: RunResult | None = None) -> dict[s
                    # bus time each drive's SDO commissioning took (before NMT start)
                    "commissioning_s": {str(n): t for n, t in result.commissioning_s.items()},
                    # what the master read from each drive (0x6076, 0x608F, 0x6072) and converts with
-                   "scaling": {str(n): v for n, v in result.drive_scaling.items()}},
+                   "scaling": {str(n): v for n, v in result.drive_scaling.items()},
+                   # how bring-up found each drive (boot-up, heartbeat, SDO probe, after reset) and when
+                   "found": {str(n): v for n, v in result.drives_found.items()}},
         "plant_events": [{**e, "value": to_plain(e["value"])} for e in result.plant_events],  # a payload: its fields
         "events": result.events,
         "scenario": s.to_dict(),

@@ -345,6 +345,10 @@ def _cross_checks(s: Scenario, data: dict) -> None:
                         data["drive"]["position_limits_rad"][j])
     for i, f in enumerate(s.faults):
         k = f"faults[{i}]"
+        if f.kind == "reset" and not f.nodes:
+            raise _fail(f"{k}.nodes", "the node ids of the drives that reset themselves", f.nodes)
+        if f.kind == "reset" and f.from_ == "controller":
+            raise _fail(f"{k}.from", "drive (a drive resets itself)", f.from_)
         if f.kind in ("cut", "bus_off") and f.t_end_s is None:
             raise _fail(f"{k}.t_end_s", f"the end of the {f.kind} interval", None)
         if f.t_end_s is not None and f.t_end_s <= f.t_start_s:

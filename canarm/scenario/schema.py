@@ -41,8 +41,8 @@ from dynamics.models import MODELS
 #: The two-link arm's parameters, in the order of its parameter vector (42).
 ParameterName = Literal["m1", "m2", "k1", "v1", "k2", "v2"]
 FaultKind = Literal["drop", "delay", "duplicate", "reorder", "corrupt", "wrong_length", "error_frame", "bus_off",
-                    "cut"]
-FrameKind = Literal["SYNC", "RPDO1", "TPDO1", "TPDO2", "NMT", "HEARTBEAT", "EMCY"]
+                    "cut", "reset"]
+FrameKind = Literal["SYNC", "RPDO1", "TPDO1", "TPDO2", "NMT", "HEARTBEAT", "EMCY", "SDO"]
 FaultSide = Literal["controller", "drive", "both"]
 Reaction = Literal["torque_off", "ramp"]
 #: the models dynamics.models knows, and `urdf` (dynamics.urdf, through Pinocchio)
@@ -336,7 +336,8 @@ class Trajectory(_Section):
 class Fault(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     """One entry of ``faults:`` (see `canarm.run.faults` for what each kind does)."""
 
-    kind: Annotated[FaultKind, Meta(description="what happens to a matching frame")]
+    kind: Annotated[FaultKind, Meta(description="what happens to a matching frame (`reset`: the drives of `nodes` "
+                                                "reset themselves at t_start_s)")]
     frames: Annotated[Optional[tuple[FrameKind, ...]], Meta(
         extra={"form": "a list of frame kinds"}, description="frame kinds (null: all)")] = None
     nodes: Annotated[Optional[tuple[NodeId, ...]], Meta(
@@ -431,10 +432,18 @@ class DriveSetup(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
 
 
 class Master(_Section):
-    """The master itself: its node id and its own heartbeat (which a drive's 0x1016 watches)."""
+    """The master itself: its node id, its own heartbeat (which a drive's 0x1016 watches), and how
+    it finds the drives at bring-up."""
 
     node_id: Annotated[NodeId, Meta(description="its heartbeat's COB-ID is 0x700 + node_id")] = 127
     heartbeat_ms: Annotated[U16, Meta(description="its heartbeat producer period (0: none), ms")] = 100
+    # Bring-up: finding the drives (canarm.run.bringup), apart from each step's own timeouts
+    boot_timeout_s: Annotated[float, Meta(
+        gt=0, description="how long bring-up looks for every drive (boot-up, heartbeat, SDO probe of 0x1000, "
+                          "NMT reset communication) before it names the missing ones, s")] = 5.0
+    reset_on_start: Annotated[bool, Meta(
+        description="bring-up may send NMT reset communication to a drive that stays silent, or that "
+                    "reports operational or stopped")] = True
 
 
 class Scenario(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
