@@ -141,7 +141,9 @@ class Bringup:
                 d.probe_s = t_bus
         self._commission(t_bus, before=started, only=None)
         if all(d.how is not None for d in found):
-            self.event(t_bus, None, "booted", "every node booted; commissioning starts")
+            at_once = all(d.t_s == t_bus for d in found)
+            self.event(t_bus, None, "booted", "every node booted; commissioning starts" if at_once else
+                       "every node found (report.json drives.found); each commissioned from when it was found")
             return True
         if t_bus - self.since > self.boot_timeout_s:
             raise BringupError(self._missing(t_bus))
@@ -252,7 +254,16 @@ class Bringup:
         """True once every drive is in Operation enabled; else the next enable step is sent."""
         m = self.master
         if m.all_enabled and not self.again:
-            return True
+            # Lely's boot slave: a heartbeat the master consumes is awaited once (a drive found
+            # by its SDO probe has sent none yet; its 0x1017 was written in commissioning)
+            waiting = [nd for nd, hb in zip(m.nodes, m.heartbeat_s) if hb is None]
+            if not waiting:
+                return True
+            if t_bus - self.since > self.timeout_s:
+                raise BringupError(f"drive node(s) {', '.join(map(str, waiting))} sent no heartbeat within "
+                                   f"{self.timeout_s:g} s of NMT start (0x1017 was written in commissioning)")
+            m.write(zeros, m.enable_controlwords(), t_bus)
+            return False
         self.check_steps(t_bus, "the enable sequence")
         m.write(zeros, m.enable_controlwords(), t_bus)
         return False
