@@ -113,3 +113,18 @@ def test_a_node_that_is_not_there_is_named_in_one_line(tmp_path: Path) -> None:
                      r"no boot-up after it \(report: ", err), err
     assert out["report"]["status"] == "bringup_failed"
     assert out["report"]["drives"]["found"]["3"]["how"] in ("heartbeat", "SDO probe")
+
+
+@needs_netns
+def test_configure_only_finds_drives_with_the_heartbeat_off(tmp_path: Path) -> None:
+    """A LocalNode announces no reset by network command and, with 0x1017 = 0, sends nothing:
+    ``--configure-only`` finds it by its answer to the SDO probe of 0x1000."""
+    pytest.importorskip("msgpack")
+    from tests.test_interop import _configure
+
+    eds = _silent_eds(tmp_path)
+    out = _configure(tmp_path, _scenario(tmp_path, eds), nodes=[3, 5], eds=eds)
+    assert out["returncode"] == 0, out["stderr"]
+    for node in (3, 5):
+        assert f"node {node} (acme-silent.eds)" in out["stdout"]
+        assert out["values"][str(node)]["6061:00"] == 10 and out["values"][str(node)]["1017:00"] == 100

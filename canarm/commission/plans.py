@@ -33,6 +33,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from controller.commissioning import Commissioner, CommissioningError, DrivePlan, Expect, PdoConfig
 from protocol import frames as pf
+from protocol.sdo import InitiateUpload, encode_request
 from protocol.eds import EDS_PATH, read_eds
 from protocol.od import DEFAULT_RPDO_MAPS, DEFAULT_TPDO_MAPS, build_dictionary, map_entry, split_map_entry
 
@@ -229,24 +230,31 @@ def configure_only(s: Scenario, bus: can.BusABC, *, clock: Callable[[], float] =
     """``canarm control --configure-only``: commission every drive of the scenario on ``bus``
     and read everything back, without NMT start and without enabling power.
 
-    Each node is first sent NMT reset communication, so that a drive powered up long ago
-    answers with its boot-up message; commissioning starts at its boot-up or heartbeat.
-    The master produces its own heartbeat (``master.heartbeat_ms``) throughout.  Raises
-    CommissioningError (one line) on the first drive that fails."""
+    Each node is first sent NMT reset communication (where ``master.reset_on_start`` allows),
+    so that a drive powered up long ago answers with its boot-up message; commissioning starts
+    at its boot-up or heartbeat, or at its answer to an SDO upload of 0x1000, which a node
+    still silent after 0.25 s is sent every SDO timeout (a drive with its heartbeat off, or one
+    that does not announce a reset by network command, as python-canopen's LocalNode does not),
+    for ``master.boot_timeout_s``.  The master produces its own heartbeat
+    (``master.heartbeat_ms``) throughout.  Raises CommissioningError (one line) on the first
+    drive that fails, or naming the drives not found."""
     cs = commissioners(s)
     by_response = {0x580 + c.node: c for c in cs}
     by_heartbeat = {0x700 + c.node: c for c in cs}
-    wait_s = boot_timeout_s if boot_timeout_s is not None else max(2.0, s.controller.bringup_timeout_s)
+    wait_s = boot_timeout_s if boot_timeout_s is not None else s.master.boot_timeout_s
     hb_s = s.master.heartbeat_ms / 1e3
     hb_id = 0x700 + s.master.node_id
+    probe = encode_request(InitiateUpload(0x1000, 0))
+    probed: dict[int, tuple[float, int]] = {}  # node -> (last probe sent, probes so far)
     t0 = clock()
     next_hb = 0.0
 
     def send(cob: int, data: bytes) -> None:
         bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
 
-    for c in cs:
-        send(0x000, pf.encode_nmt(pf.Nmt(pf.NmtCommand.RESET_COMMUNICATION, c.node)))
+    if s.master.reset_on_start:
+        for c in cs:
+            send(0x000, pf.encode_nmt(pf.Nmt(pf.NmtCommand.RESET_COMMUNICATION, c.node)))
     while not all(c.done for c in cs):
         msg = bus.recv(0.001)
         t = clock() - t0
@@ -254,20 +262,26 @@ def configure_only(s: Scenario, bus: can.BusABC, *, clock: Callable[[], float] =
             send(hb_id, bytes([pf.NmtState.PRE_OPERATIONAL]))
             next_hb = t + hb_s
         if msg is not None and not msg.is_error_frame:
-            c = by_heartbeat.get(msg.arbitration_id)
-            if c is not None and c.started_s is None:
+            c = by_heartbeat.get(msg.arbitration_id) or by_response.get(msg.arbitration_id)
+            if c is not None and c.started_s is None:  # its boot-up, heartbeat, or answer to the probe
                 for req in c.start(t):
                     send(0x600 + c.node, req)
-            c = by_response.get(msg.arbitration_id)
-            if c is not None and c.started_s is not None:
+            elif c is not None and msg.arbitration_id == 0x580 + c.node:
                 _run(c, lambda: c.on_response(msg.data, t), send)
         for c in cs:
             if c.started_s is not None and not c.done:
                 _run(c, lambda c=c: c.step(t), send)
+            elif c.started_s is None and t >= 0.25:
+                last, n = probed.get(c.node, (-1e9, 0))
+                if t - last > c.timeout_s:
+                    send(0x600 + c.node, probe)
+                    probed[c.node] = (t, n + 1)
         silent = [c.node for c in cs if c.started_s is None]
         if silent and t > wait_s:
-            raise CommissioningError(f"node(s) {', '.join(map(str, silent))} sent no boot-up or heartbeat within "
-                                     f"{wait_s:g} s of NMT reset communication")
+            reset = "NMT reset communication, " if s.master.reset_on_start else ""
+            tried = ", ".join(f"node {n}: {probed.get(n, (0, 0))[1]} SDO upload(s) of 0x1000 unanswered" for n in silent)
+            raise CommissioningError(f"node(s) {', '.join(map(str, silent))} not found within {wait_s:g} s "
+                                     f"(master.boot_timeout_s): {reset}no boot-up or heartbeat; {tried}")
     return cs
 
 
