@@ -140,3 +140,24 @@ def test_an_expedited_answer_longer_than_the_object_is_cut(sized: bool) -> None:
     c = Commissioner(_plan())
     _late_run(c, answer, 0.001)
     assert c.error is None and c.done and objects[(0x1017, 0)] == 20
+
+
+@pytest.mark.parametrize("late_s", [0.06, 0.12])
+def test_a_lockstep_run_whose_drives_answer_sdo_late(late_s: float) -> None:
+    """The drives' every SDO answer held 60 or 120 ms (fault injection, bus time): bring-up
+    takes 68 such round trips per drive and the run is the run without the delay (the arm
+    stands still until the first enable)."""
+    from canarm import scenario as scn
+    from canarm.run.lockstep import run_lockstep
+    from canarm.run.report import build_report
+
+    base = build_report(run_lockstep(scn.load("paper", ["timing.duration_s=2", "output.plots=false"])))
+    late = build_report(run_lockstep(scn.load("paper", [
+        "timing.duration_s=2", "output.plots=false",
+        f"faults=[{{kind: delay, frames: [SDO], from: drive, delay_s: {late_s}}}]"])))
+    assert late["status"] == "completed", late["error"]
+    assert not [e for e in late["events"] if e["source"] == "controller" and "abort" in e["detail"]]
+    for node in ("1", "2"):
+        assert late["drives"]["commissioning_s"][node] == pytest.approx(68 * (late_s + 0.001), rel=0.02)
+    assert late["parameters"]["final"] == base["parameters"]["final"]
+    assert late["tracking"]["rms_error_rad"] == base["tracking"]["rms_error_rad"]
