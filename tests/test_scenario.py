@@ -84,7 +84,7 @@ def test_plant_events_are_sorted() -> None:
      "plant.events[0]: expected a mapping with exactly t_s, parameter, value, got {'t_s': 1, 'parameter': 'm2'}"),
     ("faults=[{frames: [SYNC]}]", "faults[0]: expected a mapping with at least 'kind', got {'frames': ['SYNC']}"),
     ("faults=[{kind: drop, frames: [XX]}]",
-     "faults[0].frames[0]: expected one of SYNC, RPDO1, TPDO1, TPDO2, NMT, HEARTBEAT, EMCY, got 'XX'"),
+     "faults[0].frames[0]: expected one of SYNC, RPDO1, TPDO1, TPDO2, NMT, HEARTBEAT, EMCY, SDO, got 'XX'"),
     ("faults=[{kind: drop, t_start_s: 2, t_end_s: 1}]",
      "faults[0].t_end_s: expected a time after t_start_s = 2, got 1.0"),
     ("trajectory.sines=[[{amplitude_rad: 0.1}], []]", "trajectory.sines[0][0]: expected a mapping with "
