@@ -128,3 +128,25 @@ def test_configure_only_finds_drives_with_the_heartbeat_off(tmp_path: Path) -> N
     for node in (3, 5):
         assert f"node {node} (acme-silent.eds)" in out["stdout"]
         assert out["values"][str(node)]["6061:00"] == 10 and out["values"][str(node)]["1017:00"] == 100
+
+
+@needs_netns
+def test_a_second_control_run_finds_the_drives_the_first_left_stopped(tmp_path: Path) -> None:
+    """``canarm sim`` stays up; the first ``canarm control`` ends with NMT stop.  The second
+    hears heartbeats that say STOPPED (a stopped drive answers no SDO), resets their
+    communication and commissions them after their boot-up."""
+    path = tmp_path / "twice.yaml"
+    path.write_text(yaml.safe_dump({"name": "twice", "timing": {"rate_hz": 100, "duration_s": 1},
+                                    "drive": {"rpdo_timeout_ms": 100, "sync_timeout_periods": 10},
+                                    "controller": {"max_missed_feedback": 10}, "output": {"plots": False}}))
+    p = subprocess.run([str(IN_PRIVATE_NET), sys.executable, str(INTEROP / "twice_control.py"), GROUP, str(path),
+                        str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-3000:]
+    first, second = json.loads(p.stdout.strip().splitlines()[-1])["runs"]
+    for run in (first, second):
+        assert run["returncode"] in (0, 1), run["stderr"]  # bring-up passed (a bring-up failure is 2)
+        assert run["report"]["timing"]["cycles"] > 0
+    assert {first["report"]["drives"]["found"][n]["how"] for n in ("1", "2")} <= {"heartbeat", "boot-up"}
+    for n in ("1", "2"):
+        found = second["report"]["drives"]["found"][n]
+        assert found["how"] == "after reset" and found["nmt_state"] == "STOPPED" and found["reset_s"] is not None, found
