@@ -93,11 +93,11 @@ def test_a_drive_that_boots_2_s_after_canarm(tmp_path: Path) -> None:
     pytest.importorskip("msgpack")
     drives = [{"eds": str(ACME), "nodes": [3], "after_s": None}, {"eds": str(ACME), "nodes": [5], "after_s": 2.0}]
     found = _ran(_run(tmp_path, _scenario(tmp_path), drives))
-    # bus time 0 is canarm's first deadline, after its own start-up: node 5 comes later than
-    # that by 2 s less canarm's start-up, after canarm probed it and reset it in vain
+    # node 5 boots 2 s after canarm's first SYNC (bus time 0), after canarm probed it (0.25,
+    # 0.75 s ...) and reset it (0.75 s) in vain; its own boot-up finds it
     five, three = found["5"], found["3"]
     assert five["how"] in ("boot-up", "SDO probe"), found
-    assert five["probes"] >= 2 and five["reset_s"] is not None and five["t_s"] > five["reset_s"] + 0.25, found
+    assert five["t_s"] > 2.0 and five["probes"] >= 3 and five["reset_s"] is not None, found
     assert three["t_s"] < 1.5 and three["reset_s"] is None
 
 

@@ -6,8 +6,9 @@ every value of each drive's dictionary afterwards.
 
     usage: bringup_local.py GROUP SCENARIO OUT_DIR DRIVES_JSON
 
-DRIVES_JSON: a list of {"eds": path, "nodes": [ids], "after_s": null | seconds}; null starts
-the drive (and waits for its "ready") before canarm, a number that long after canarm started.
+DRIVES_JSON: a list of {"eds": path, "nodes": [ids], "after_s": null | seconds}; every drive
+process starts (and says "ready") before canarm; null: it has booted already, a number: it
+boots that long after canarm's first SYNC (the start of its bring-up).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ HERE = Path(__file__).resolve().parent
 
 
 def _drive(group: str, spec: dict, values: Path) -> subprocess.Popen:
+    after = spec.get("after_s")
     return subprocess.Popen([sys.executable, str(HERE / "local_drive.py"), group, spec["eds"],
-                             ",".join(map(str, spec["nodes"])), str(values), "--cycle"],
+                             ",".join(map(str, spec["nodes"])), str(values), "--cycle",
+                             *(["--boot-after-sync", str(after)] if after is not None else [])],
                             stdout=subprocess.PIPE, text=True)
 
 
@@ -33,22 +36,15 @@ def main(group: str, scenario: str, out_dir: str, drives_json: str) -> dict:
     procs: list[tuple[subprocess.Popen, Path]] = []
     try:
         for i, spec in enumerate(specs):
-            if spec.get("after_s") is None:
-                values = out / f"drive-values-{i}.json"
-                p = _drive(group, spec, values)
-                procs.append((p, values))
-                assert p.stdout is not None and p.stdout.readline().strip() == "ready"
-        time.sleep(0.5)  # their boot-up is long gone when canarm starts
+            values = out / f"drive-values-{i}.json"
+            p = _drive(group, spec, values)
+            procs.append((p, values))
+            assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+        time.sleep(0.5)  # the boot-up of those already up is long gone when canarm starts
         canarm = subprocess.Popen([sys.executable, "-m", "canarm.cli", "control", scenario, "--interface",
                                    "udp_multicast", "--channel", group, "--out", str(out / "run"), "--floor-cycles", "0",
                                    "--no-rt", "--no-cpu", "--quiet"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        t0 = time.monotonic()
-        for i, spec in sorted(enumerate(specs), key=lambda x: x[1].get("after_s") or 0.0):
-            if spec.get("after_s") is not None:
-                time.sleep(max(0.0, t0 + spec["after_s"] - time.monotonic()))
-                values = out / f"drive-values-{i}.json"
-                procs.append((_drive(group, spec, values), values))
         stdout, stderr = canarm.communicate(timeout=120)
     finally:
         for p, _ in procs:

@@ -14,7 +14,10 @@ enabled; a brake holds it otherwise; position in 0x608F counts per revolution, v
 manual's 1e-6 rad/s) and sends each valid TPDO its transmission type makes due (0x1800..,
 0x1A00..).
 
-    usage: local_drive.py GROUP EDS NODE[,NODE...] OUT_JSON [--cycle]
+    usage: local_drive.py GROUP EDS NODE[,NODE...] OUT_JSON [--cycle] [--boot-after-sync S]
+
+``--boot-after-sync S``: the drive is powered but boots S seconds after the master's first
+SYNC (its boot-up is then the first thing it sends).
 """
 
 from __future__ import annotations
@@ -129,11 +132,18 @@ class Firmware:
             self.network.send_message(cob & 0x7FF, frame)
 
 
-def main(group: str, eds: str, node_ids: list[int], out_json: str, cycle: bool = False) -> None:
+def main(group: str, eds: str, node_ids: list[int], out_json: str, cycle: bool = False,
+         boot_after_sync_s: float | None = None) -> None:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     network = canopen.Network()
     network.connect(interface="udp_multicast", channel=group)
+    if boot_after_sync_s is not None:  # powered, booting: nothing on the bus until then
+        master_up = threading.Event()
+        network.subscribe(0x080, lambda *_: master_up.set())
+        print("ready", flush=True)
+        master_up.wait(60)
+        time.sleep(boot_after_sync_s)
     nodes = []
     for node_id in node_ids:
         node = canopen.LocalNode(node_id, eds)
@@ -149,7 +159,8 @@ def main(group: str, eds: str, node_ids: list[int], out_json: str, cycle: bool =
         node.nmt.send_command(0x82)  # boot-up message
         node.nmt.send_command(0x80)  # pre-operational, heartbeat per 0x1017
         nodes.append(node)
-    print("ready", flush=True)
+    if boot_after_sync_s is None:
+        print("ready", flush=True)
     try:
         stop.wait(120)
     finally:
@@ -167,5 +178,12 @@ def main(group: str, eds: str, node_ids: list[int], out_json: str, cycle: bool =
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--cycle"]
-    main(args[0], args[1], [int(n) for n in args[2].split(",")], args[3], cycle="--cycle" in sys.argv)
+    argv = sys.argv[1:]
+    after = None
+    if "--boot-after-sync" in argv:
+        i = argv.index("--boot-after-sync")
+        after = float(argv[i + 1])
+        del argv[i:i + 2]
+    args = [a for a in argv if a != "--cycle"]
+    main(args[0], args[1], [int(n) for n in args[2].split(",")], args[3], cycle="--cycle" in argv,
+         boot_after_sync_s=after)
