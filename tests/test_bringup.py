@@ -39,8 +39,9 @@ def test_a_silent_drive_answers_the_sdo_probe() -> None:
     two = rep["drives"]["found"]["2"]
     assert two["how"] == "SDO probe" and two["probes"] == 1 and two["reset_s"] is None
     assert two["t_s"] == pytest.approx(LISTEN_S + 0.001)  # the answer, a cycle after the probe
-    # the run waited for its first heartbeat (0x1017 = 100 ms, written in commissioning)
-    assert rep["timing"]["trajectory_start_bus_s"] > 0.35
+    # the trajectory starts once its first heartbeat has come (0x1017 is written only in
+    # commissioning): no heartbeat_lost at the start of the run
+    assert not [e for e in rep["events"] if e["kind"] in ("heartbeat_lost", "quick_stop")]
 
 
 def test_a_drive_that_answers_no_sdo_is_reset_and_found_by_its_boot_up() -> None:
