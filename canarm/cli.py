@@ -242,7 +242,7 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("schema", help="print the JSON Schema of a scenario file (for an editor's YAML language server)")
     p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
-    p.add_argument("--markdown", action="store_true", help="the README's key table instead")
+    p.add_argument("--markdown", action="store_true", help="the table of every key (Markdown, as on the Scenarios page) instead")
     p.set_defaults(func=cmd_schema)
     p = sub.add_parser("plan", help="each bus's load at the scenario's rate and the highest rate of 1, 2, 3 buses")
     _scenario_args(p)

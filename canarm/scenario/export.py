@@ -1,4 +1,4 @@
-"""The schema for people and editors: JSON Schema (``canarm schema``) and the README's key
+"""The schema for people and editors: JSON Schema (``canarm schema``) and the docs' key
 table (``canarm schema --markdown``, ``python -m canarm.scenario.table``), both generated from
 `canarm.scenario.schema` so that neither can drift from what the loader accepts."""
 
@@ -80,7 +80,7 @@ def _structs(t: Any, path: str = "") -> list[tuple[mi.StructType, str]]:
     return []
 
 
-# ---------------------------------------------------------------- the README's key table
+# ---------------------------------------------------------------- the docs' key table (docs/scenarios.md)
 
 def _text(v: Any) -> str:
     if v is None:
@@ -142,7 +142,7 @@ def _rows(t: mi.StructType, prefix: str, defaults: Any, n: int, model: str) -> l
 
 
 def markdown_table() -> str:
-    """The README's table of every scenario key: default, expected form, meaning."""
+    """The Scenarios page's table of every scenario key: default, expected form, meaning."""
     model = "two_link"
     n = MODELS[model].n_joints
     lines = ["| key | default | form | meaning |", "|---|---|---|---|"]
@@ -155,7 +155,7 @@ def readme_with_table(text: str) -> str:
     """``text`` with the block between the markers replaced by the current table."""
     pattern = re.compile(re.escape(BEGIN) + r".*?" + re.escape(END), re.S)
     if not pattern.search(text):
-        raise ValueError("README has no scenario-keys markers")
+        raise ValueError("no scenario-keys markers")
     return pattern.sub(lambda _m: f"{BEGIN}\n{markdown_table()}\n{END}", text, count=1)
 
 

@@ -1,7 +1,7 @@
 """The scenario schema: one frozen msgspec Struct per section, each field typed, constrained
 (`msgspec.Meta`) and described.  This module is the one home of every key, its default, its
 form and its meaning: the loader (`canarm.scenario.loader`) validates against it, `canarm
-schema` exports it as JSON Schema, and the README's key table is generated from it.
+schema` exports it as JSON Schema, and the key table of docs/scenarios.md is generated from it.
 
 Why msgspec and not pydantic: every ``canarm run`` pays the import and one validation.
 ``benchmarks/schema_import.py`` generates this schema for both libraries and times, in fresh

@@ -1,6 +1,7 @@
-"""``python -m canarm.scenario.table [README]``: rewrite the README's scenario-key table (the
-block between its ``scenario-keys`` markers) from the schema; ``--check`` only says whether it
-is current (exit 1 if not).  Run it from the repository's root (default: ./README.md)."""
+"""``python -m canarm.scenario.table [PAGE]``: rewrite the scenario-key table of the Scenarios
+page (the block between its ``scenario-keys`` markers) from the schema; ``--check`` only says
+whether it is current (exit 1 if not).  Run it from the repository's root (default:
+./docs/scenarios.md)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from .export import readme_with_table
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m canarm.scenario.table", description=__doc__.splitlines()[0])
-    ap.add_argument("readme", nargs="?", type=Path, default=Path("README.md"))
+    ap.add_argument("readme", metavar="page", nargs="?", type=Path, default=Path("docs/scenarios.md"))
     ap.add_argument("--check", action="store_true", help="exit 1 if the table is stale, change nothing")
     args = ap.parse_args(argv)
     text = args.readme.read_text()
