@@ -6,13 +6,15 @@ the site and on GitHub):
 
 ``<!-- run -->``                  run this ``sh`` block (bash -e -o pipefail) or ``python`` block
 ``<!-- run name=first -->``       ... and keep its stdout as ``first``
-``<!-- run bg ready="TEXT" -->``  start it in the background, go on once TEXT is on its stdout;
-                                  stopped (SIGTERM) when the page is done
+``<!-- run bg ready="TEXT" -->``  start it in the background (a second terminal), go on once TEXT
+                                  is on its output; stopped (SIGTERM, as Ctrl-C) once the next
+                                  block is done
 ``<!-- run status=0,1 -->``       the exit statuses that count as success (default 0)
 ``<!-- run net -->``              needs udp_multicast: the whole page runs in scripts/in-private-net
 ``<!-- run ci test="CMD" -->``    the quick start: ``.ci/run`` runs the block as written on a clean
                                   clone (it installs); the suite runs CMD in its stead
 ``<!-- output name=first -->``    this ``text`` block is the stdout of the run ``first``
+``<!-- output name=x mask=RE -->`` ... compared with RE (a regular expression) masked too
 ``<!-- not-run: REASON -->``      a block that is not run, and why (say it on the page too)
 
 Blocks of one page run in order in one working directory that stands for the root of a clone
@@ -99,8 +101,8 @@ def shell_blocks(text: str) -> list[Block]:
     return [b for b in blocks(text) if b.lang in ("sh", "bash", "shell", "console", "python", "py")]
 
 
-def mask(text: str) -> str:
-    for pattern, repl in MASKS:
+def mask(text: str, extra: str = "") -> str:
+    for pattern, repl in MASKS + ([(re.compile(extra), "<masked>")] if extra else []):
         text = pattern.sub(repl, text)
     return text.rstrip("\n")
 
@@ -147,9 +149,25 @@ def _reader(stream, sink: list[str], ready: threading.Event, text: str) -> None:
     ready.set()
 
 
+def _stop(background: list, results: list[dict]) -> None:
+    for b, p, sink in background:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+        try:
+            status = p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            status = p.wait()
+        results.append({"line": b.line, "name": b.opts.get("name"), "code": b.code, "status": status,
+                        "ok": status in (0, 130, -signal.SIGTERM), "stdout": "".join(sink), "stderr": "",
+                        "wall_s": None})
+    background.clear()
+
+
 def run_page(text: str, cwd: Path) -> list[dict]:
     """Run the page's ``run`` blocks in order in ``cwd``; one result per block."""
-    results, background = [], []
+    results: list[dict] = []
+    background: list = []
     env = _env(cwd)
     try:
         for n, b in enumerate(blocks(text)):
@@ -171,18 +189,9 @@ def run_page(text: str, cwd: Path) -> list[dict]:
             results.append({"line": b.line, "name": b.opts.get("name"), "code": b.opts.get("test", b.code),
                             "status": p.returncode, "ok": str(p.returncode) in b.opts.get("status", "0").split(","),
                             "stdout": p.stdout, "stderr": p.stderr, "wall_s": round(time.monotonic() - t0, 2)})
+            _stop(background, results)
     finally:
-        for b, p, sink in background:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-            try:
-                status = p.wait(30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                status = p.wait()
-            results.append({"line": b.line, "name": b.opts.get("name"), "code": b.code, "status": status,
-                            "ok": status in (0, 130, -signal.SIGTERM), "stdout": "".join(sink), "stderr": "",
-                            "wall_s": None})
+        _stop(background, results)
     return results
 
 

@@ -1,5 +1,5 @@
 """The typed scenario: loading, shorthands, one-line errors, the exported JSON Schema and the
-README's generated key table."""
+generated key table (its staleness test, against docs/scenarios.md, is in tests/test_docs.py)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,6 @@ from canarm.scenario.table import main as table_main
 from controller.adaptive import Adaptation, ConfigurationError, Gains
 from dynamics.models import TwoLinkArm
 
-README = Path(__file__).resolve().parent.parent / "README.md"
 PACKAGED = sorted(p for d in scn._scenario_dirs()[:1] for p in Path(d).rglob("*.yaml"))
 
 
@@ -183,14 +182,7 @@ def test_cli_schema(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert capsys.readouterr().out.strip().endswith(markdown_table().splitlines()[-1])
 
 
-# ---------------------------------------------------------------- the README's table
-
-def test_readme_key_table_is_generated_and_current() -> None:
-    text = README.read_text()
-    assert text.count(BEGIN) == 1 and text.count(END) == 1
-    block = text.split(BEGIN, 1)[1].split(END, 1)[0].strip()
-    assert block == markdown_table(), "README's scenario-key table is stale: run python -m canarm.scenario.table"
-
+# ---------------------------------------------------------------- the key table
 
 def test_key_table_has_a_row_and_a_meaning_for_every_key() -> None:
     table = markdown_table()
@@ -210,7 +202,7 @@ def test_struct_defaults_are_the_paper_setup() -> None:
 
 
 def test_table_module_rewrites_a_stale_table(tmp_path: Path) -> None:
-    readme = tmp_path / "README.md"
+    readme = tmp_path / "scenarios.md"
     readme.write_text(f"# x\n\n{BEGIN}\n| old | table |\n{END}\n\nmore\n")
     assert table_main([str(readme), "--check"]) == 1
     assert table_main([str(readme)]) == 0

@@ -1,0 +1,214 @@
+"""The documentation: the site builds strictly, the README stays short, every command the README,
+Getting started and From rehearsal to real drives show runs as written and prints what they
+show, the generated references (scenario keys, command line) are current, and every section
+of the old one-page README has a home in the site."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from canarm.cli import make_parser
+from canarm.cliref import BEGIN as CLI_BEGIN
+from canarm.cliref import END as CLI_END
+from canarm.cliref import markdown as cli_markdown
+from canarm.cliref import page_with_reference
+from canarm.scenario.export import BEGIN, END, markdown_table
+from tests import docs_blocks as db
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+README = ROOT / "README.md"
+#: The pages whose shell and Python blocks all run in a test (or say why not).
+TESTED = [README, DOCS / "getting-started.md", DOCS / "real-drives.md"]
+QUICK_START = ("python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/canarm run\n"
+               ".venv/bin/pip install '.[test]' && .venv/bin/python -m pytest")
+
+#: Every section heading of the README before the site (1 521 lines, one page), and the page
+#: and heading that hold its content now.
+OLD_README_HEADINGS = {
+    "canarm": ("index.md", "canarm"),
+    "Quick start": ("getting-started.md", "Install"),
+    "Architecture": ("architecture.md", "Architecture"),
+    "One cycle (period T, cyclic synchronous torque)": ("architecture.md", "One cycle (period T, cyclic synchronous torque)"),
+    "The controller (paper, eq. 3–4, 17, 27, 28)": ("paper.md", "The controller (eq. 3–4, 17, 27, 28, 18)"),
+    "The simulated drives and arm": ("architecture.md", "The simulated drives and arm"),
+    "The wire": ("real-drives.md", "The wire"),
+    "CANopen: object dictionary, SDO, EDS, commissioning": ("real-drives.md", "CANopen: object dictionary, SDO, EDS, commissioning"),
+    "The drive's object dictionary and its EDS": ("real-drives.md", "The drive's object dictionary and its EDS"),
+    "SDO": ("real-drives.md", "SDO"),
+    "PDOs by mapping": ("real-drives.md", "PDOs by mapping"),
+    "Commissioning": ("real-drives.md", "Commissioning"),
+    "A standard master drives canarm's drive (worked example)": ("real-drives.md", "A standard master drives canarm's drive (worked example)"),
+    "From rehearsal to real drives": ("real-drives.md", "From rehearsal to real drives"),
+    "Scenarios": ("scenarios.md", "Scenarios"),
+    "Completion and checks while editing a scenario": ("scenarios.md", "Completion and checks while editing a scenario"),
+    "Outputs": ("getting-started.md", "Outputs"),
+    "URDF arms (any serial arm, through Pinocchio)": ("urdf.md", "URDF arms (any serial arm, through Pinocchio)"),
+    "The two packaged URDF scenarios, measured": ("urdf.md", "The two packaged URDF scenarios, measured"),
+    "Real-time mode (hardware in the loop)": ("realtime.md", "Real time and hardware in the loop"),
+    "Interfaces": ("realtime.md", "Interfaces"),
+    "Several buses in real time": ("realtime.md", "Several buses in real time"),
+    "udp_multicast stays on this machine: `scripts/in-private-net`": ("realtime.md", "udp_multicast stays on this machine: `scripts/in-private-net`"),
+    "Two processes, two terminals": ("realtime.md", "Two processes, two terminals"),
+    "The timing report": ("realtime.md", "The timing report"),
+    "Watchdog policy and the host verdict": ("realtime.md", "Watchdog policy and the host verdict"),
+    "Bus integrity: a second master, EMCY warnings": ("realtime.md", "Bus integrity: a second master, EMCY warnings"),
+    "The vcan tier (real SocketCAN, in a VM)": ("realtime.md", "The vcan tier (real SocketCAN, in a VM)"),
+    "Drive safety and fault tolerance": ("safety.md", "Drive safety and fault tolerance"),
+    "Sweeps: many runs over a grid or a Monte-Carlo sample": ("sweeps.md", "Sweeps: many runs over a grid or a Monte-Carlo sample"),
+    "The shipped studies": ("sweeps.md", "The shipped studies"),
+    "Performance": ("performance.md", "Performance"),
+    "Lockstep: the paper scenario (issue 10)": ("performance.md", "Lockstep: the paper scenario"),
+    "Real time and the rest": ("performance.md", "Real time and the rest"),
+    "Outside the loop: outputs, start-up, sweeps (issue 10)": ("performance.md", "Outside the loop: outputs, start-up, sweeps"),
+    "Dependencies, and why": ("development.md", "Dependencies, and why"),
+    "Development": ("development.md", "Development"),
+}
+
+
+def _headings(text: str) -> list[str]:
+    """The Markdown headings of a page, outside fenced blocks."""
+    out, fence = [], False
+    for line in text.splitlines():
+        if line.startswith(("```", "~~~")):
+            fence = not fence
+        elif not fence and (m := re.match(r"#{1,6} (.+)", line)):
+            out.append(m.group(1).strip())
+    return out
+
+
+# ---------------------------------------------------------------- the site
+
+def test_mkdocs_build_strict(tmp_path: Path) -> None:
+    pytest.importorskip("material", reason="the docs extra (in the test extra) is not installed")
+    pytest.importorskip("mkdocstrings_handlers.python")
+    p = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-4000:]
+    assert (tmp_path / "site" / "index.html").is_file()
+    api = (tmp_path / "site" / "api" / "index.html").read_text()
+    assert "AdaptiveComputedTorque" in api and "update" in api and "run_lockstep" in api  # the docstrings made it
+
+
+def test_mkdocs_config_stays_offline() -> None:
+    text = (ROOT / "mkdocs.yml").read_text()
+    assert re.search(r"^  font: false$", text, re.M), "theme.font: false (no Google Fonts)"
+    assert "social" not in text and "privacy" not in text  # plugins that download at build time
+
+
+def test_every_page_is_in_the_nav() -> None:
+    nav = (ROOT / "mkdocs.yml").read_text().split("\nnav:\n", 1)[1]
+    listed = set(re.findall(r"^\s+- (?:[^:#\n]+: )?([\w/-]+\.md)\s*$", nav, re.M))
+    pages = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md")}
+    assert pages == listed
+
+
+def test_no_issue_numbers_in_user_documentation() -> None:
+    for page in [README, *DOCS.rglob("*.md")]:
+        assert not re.search(r"\bissues? \d+|#\d+\b", page.read_text(), re.I), page.name
+
+
+def test_every_old_readme_heading_has_a_home() -> None:
+    for old, (page, heading) in OLD_README_HEADINGS.items():
+        assert heading in _headings((DOCS / page).read_text()), f"{old!r}: no heading {heading!r} on {page}"
+
+
+def test_old_heading_list_is_the_old_readme() -> None:
+    # the README at the commit before the site: every heading, in order, outside code blocks
+    old = subprocess.run(["git", "show", "17bc190:README.md"], cwd=ROOT, capture_output=True, text=True)
+    if old.returncode != 0:
+        pytest.skip("no git history here (an sdist or a shallow clone)")
+    assert _headings(old.stdout) == list(OLD_README_HEADINGS)
+
+
+# ---------------------------------------------------------------- the generated references
+
+def test_scenario_key_table_is_generated_and_current() -> None:
+    text = (DOCS / "scenarios.md").read_text()
+    assert text.count(BEGIN) == 1 and text.count(END) == 1
+    block = text.split(BEGIN, 1)[1].split(END, 1)[0].strip()
+    assert block == markdown_table(), "docs/scenarios.md's key table is stale: run scripts/docs-outputs"
+
+
+def test_cli_reference_is_generated_and_current() -> None:
+    text = (DOCS / "cli.md").read_text()
+    assert text.count(CLI_BEGIN) == 1 and text.count(CLI_END) == 1
+    assert page_with_reference(text) == text, "docs/cli.md is stale: run scripts/docs-outputs"
+
+
+def test_cli_reference_has_every_command_and_flag() -> None:
+    ref = cli_markdown()
+    sub = next(a for a in make_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
+    for name, parser in sub.choices.items():
+        assert f"## `canarm {name}`" in ref
+        section = ref.split(f"## `canarm {name}`", 1)[1].split("\n## ", 1)[0]
+        for action in parser._actions:
+            if action.help == "==SUPPRESS==" or "-h" in action.option_strings:
+                continue
+            for opt in action.option_strings or [action.metavar or action.dest]:
+                assert f"`{opt}" in section or f"`[{opt}" in section, f"canarm {name}: {opt} missing"
+
+
+def test_cli_reference_rewrites_a_stale_page(tmp_path: Path) -> None:
+    from canarm.cliref import main
+
+    page = tmp_path / "cli.md"
+    page.write_text(f"# x\n\n{CLI_BEGIN}\n| old |\n{CLI_END}\n")
+    assert main([str(page), "--check"]) == 1
+    assert main([str(page)]) == 0
+    assert main([str(page), "--check"]) == 0
+    assert page.read_text() == f"# x\n\n{CLI_BEGIN}\n{cli_markdown()}\n{CLI_END}\n"
+
+
+# ---------------------------------------------------------------- the README and the tested pages
+
+def test_readme_is_short_and_keeps_the_quick_start() -> None:
+    text = README.read_text()
+    assert len(text.splitlines()) <= 150
+    assert "canarm run" in text
+    assert db.quick_start(README) == QUICK_START
+    (install,) = [b for b in db.blocks((DOCS / "getting-started.md").read_text()) if b.code == QUICK_START]
+    assert install.kind == "not-run"  # .ci/run runs it on a clean clone (it installs)
+
+
+def test_readme_links_and_picture_resolve() -> None:
+    text = README.read_text()
+    for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
+        if not target.startswith("http"):
+            assert (ROOT / target).exists(), target
+
+
+@pytest.mark.parametrize("page", TESTED, ids=lambda p: p.name)
+def test_every_pasteable_block_runs_or_says_why_not(page: Path) -> None:
+    for b in db.shell_blocks(page.read_text()):
+        assert b.kind == "run" or (b.kind == "not-run" and b.opts["reason"]), \
+            f"{page.name}:{b.line}: a {b.lang} block with no <!-- run --> or <!-- not-run: why --> marker"
+    names = [b.opts.get("name") for b in db.blocks(page.read_text()) if b.kind == "run" and "name" in b.opts]
+    assert len(names) == len(set(names))
+    for name in db.shown(page.read_text()):
+        assert name in names, f"{page.name}: output {name!r} of no run"
+
+
+@pytest.mark.parametrize("page", TESTED, ids=lambda p: p.name)
+def test_page_commands_run_and_print_what_the_page_shows(page: Path, tmp_path: Path) -> None:
+    if db.needs_net(page.read_text()):
+        from tests.test_realtime import IN_PRIVATE_NET, needs_netns  # noqa: F401
+
+        pytest.importorskip("msgpack")
+        if needs_netns.mark.args[0]:
+            pytest.skip(needs_netns.mark.kwargs.get("reason", "no private network namespace"))
+    text = page.read_text()
+    results = db.run(page, tmp_path)
+    for r in results:
+        assert r["ok"], f"{page.name}:{r['line']}: exit {r['status']}\n{r['code']}\n{r['stdout'][-2000:]}{r['stderr'][-3000:]}"
+    by_name = {r["name"]: r["stdout"] for r in results if r["name"]}
+    for b in db.blocks(text):
+        if b.kind == "output":
+            extra = b.opts.get("mask", "")
+            assert db.mask(b.code, extra) == db.mask(by_name[b.opts["name"]], extra), \
+                f"{page.name}:{b.line}: the output shown is stale: run scripts/docs-outputs"
