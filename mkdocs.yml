@@ -36,7 +36,6 @@ plugins:
             members_order: source
             docstring_style: sphinx
             show_signature_annotations: true
-            separate_signature: true
 markdown_extensions:
   - tables
   - admonition

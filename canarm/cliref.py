@@ -17,7 +17,9 @@ END = "<!-- cli-reference:end -->"
 
 
 def _cell(text: str) -> str:
-    return " ".join(text.split()).replace("|", "\\|")
+    """One line of a table cell: ``|`` escaped, and a ``<`` that starts a tag outside code spans (not HTML)."""
+    parts = " ".join(text.split()).replace("|", "\\|").split("`")
+    return "`".join(s if i % 2 else re.sub(r"<(?=[A-Za-z/!])", "&lt;", s) for i, s in enumerate(parts))
 
 
 def _argument(a: argparse.Action) -> str:

@@ -97,7 +97,9 @@ def _text(v: Any) -> str:
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|")
+    """A table cell: ``|`` escaped, and a ``<`` that starts a tag outside code spans (``<p>`` would be HTML)."""
+    parts = text.replace("|", "\\|").split("`")
+    return "`".join(s if i % 2 else re.sub(r"<(?=[A-Za-z/!])", "&lt;", s) for i, s in enumerate(parts))
 
 
 def _description(f: mi.Field) -> str:
