@@ -96,9 +96,12 @@ def test_mkdocs_build_strict(tmp_path: Path) -> None:
 
 
 def test_mkdocs_config_stays_offline() -> None:
-    text = (ROOT / "mkdocs.yml").read_text()
-    assert re.search(r"^  font: false$", text, re.M), "theme.font: false (no Google Fonts)"
-    assert "social" not in text and "privacy" not in text  # plugins that download at build time
+    import yaml
+
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
+    assert config["theme"]["font"] is False, "theme.font: false (no Google Fonts)"
+    plugins = {next(iter(p)) if isinstance(p, dict) else p for p in config["plugins"]}
+    assert plugins == {"search", "mkdocstrings"}  # none that downloads at build time (social, privacy)
 
 
 def test_every_page_is_in_the_nav() -> None:
