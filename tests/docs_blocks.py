@@ -215,12 +215,15 @@ def shown(text: str) -> dict[str, str]:
 
 
 def with_outputs(text: str, results: list[dict]) -> str:
-    """``text`` with every output block replaced by the stdout of its run."""
+    """``text`` with every output block replaced by the stdout of its run, unless the two differ
+    only in what is masked (so that a re-run changes no file when nothing changed)."""
     by_name = {r["name"]: r for r in results if r["name"]}
     lines = text.split("\n")
     for b in reversed(blocks(text)):
         if b.kind == "output":
-            lines[b.start:b.end] = by_name[b.opts["name"]]["stdout"].rstrip("\n").split("\n")
+            new = by_name[b.opts["name"]]["stdout"]
+            if mask(new, b.opts.get("mask", "")) != mask(b.code, b.opts.get("mask", "")):
+                lines[b.start:b.end] = new.rstrip("\n").split("\n")
     return "\n".join(lines)
 
 
