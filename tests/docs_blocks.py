@@ -245,6 +245,27 @@ def _write(pages: list[Path]) -> int:
     return 0
 
 
+def compose(top: Path, bottom: Path, out: Path) -> None:
+    """The README's picture: the default run's estimates above its servo error, on white
+    (Pillow, which matplotlib depends on; its PNG bytes are the same for the same inputs)."""
+    from PIL import Image
+
+    a, b = Image.open(top).convert("RGB"), Image.open(bottom).convert("RGB")
+    both = Image.new("RGB", (max(a.width, b.width), a.height + b.height), "white")
+    both.paste(a, ((both.width - a.width) // 2, 0))
+    both.paste(b, ((both.width - b.width) // 2, a.height))
+    both.save(out, optimize=False, compress_level=9)
+
+
+def plot_versions() -> str:
+    """What the PNGs' bytes depend on besides canarm: matplotlib (its Agg renderer and fonts)
+    and Pillow (the composed picture)."""
+    import matplotlib
+    import PIL
+
+    return f"matplotlib {matplotlib.__version__}, Pillow {PIL.__version__}\n"
+
+
 def quick_start(readme: Path) -> str:
     """The commands of the README's quick start (the ``run ci`` block), as written."""
     (b,) = [b for b in blocks(readme.read_text()) if b.kind == "run" and "ci" in b.opts]
@@ -258,6 +279,12 @@ if __name__ == "__main__":
     if cmd == "run":
         page, cwd, out = rest
         Path(out).write_text(json.dumps(run_page(Path(page).read_text(), Path(cwd))))
+        sys.exit(0)
+    if cmd == "compose":
+        compose(*map(Path, rest))
+        sys.exit(0)
+    if cmd == "plot-versions":
+        print(plot_versions(), end="")
         sys.exit(0)
     if cmd == "quick-start":
         print(quick_start(Path(rest[0])))

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import warnings
 import sys
 from pathlib import Path
 
@@ -215,3 +216,23 @@ def test_page_commands_run_and_print_what_the_page_shows(page: Path, tmp_path: P
             extra = b.opts.get("mask", "")
             assert db.mask(b.code, extra) == db.mask(by_name[b.opts["name"]], extra), \
                 f"{page.name}:{b.line}: the output shown is stale: run scripts/docs-outputs"
+    if page.name == "getting-started.md":
+        _check_plots(tmp_path, by_name["first"])
+
+
+def _check_plots(cwd: Path, first_run: str) -> None:
+    """The plots the docs show are the first run's: the same bytes, where the libraries that
+    draw them are the versions that drew the committed ones (another matplotlib renders the
+    same figure with other pixels, which is not staleness)."""
+    img = DOCS / "img"
+    if (img / "generated-with.txt").read_text() != db.plot_versions():
+        warnings.warn(f"docs/img was drawn with {(img / 'generated-with.txt').read_text().strip()}, "
+                      f"this is {db.plot_versions().strip()}: the plots are not compared")
+        return
+    (run_dir,) = re.findall(r"^outputs: (\S+)/ ", first_run, re.M)
+    for name in ("estimates.png", "servo_error.png"):
+        assert (cwd / run_dir / name).read_bytes() == (img / name).read_bytes(), \
+            f"docs/img/{name} is stale: run scripts/docs-outputs"
+    db.compose(cwd / run_dir / "estimates.png", cwd / run_dir / "servo_error.png", cwd / "default-run.png")
+    assert (cwd / "default-run.png").read_bytes() == (img / "default-run.png").read_bytes(), \
+        "docs/img/default-run.png is stale: run scripts/docs-outputs"
