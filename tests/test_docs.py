@@ -180,6 +180,14 @@ def test_readme_is_short_and_keeps_the_quick_start() -> None:
     assert install.kind == "not-run"  # .ci/run runs it on a clean clone (it installs)
 
 
+def test_every_command_the_readme_names_is_in_a_block_that_runs() -> None:
+    text = README.read_text()
+    run = "\n".join(b.opts.get("test", "") + "\n" + b.code for b in db.blocks(text) if b.kind == "run")
+    for span in re.findall(r"`([^`\n]+)`", text):
+        if re.match(r"(\.venv/bin/)?(canarm|python|pip|mkdocs)\b", span):
+            assert span in run, f"README: `{span}` is in no block that a test runs"
+
+
 def test_readme_links_and_picture_resolve() -> None:
     text = README.read_text()
     for target in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text):
