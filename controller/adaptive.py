@@ -212,6 +212,9 @@ class JointState(NamedTuple):
 
 
 class CycleOutput(NamedTuple):
+    """What one cycle of `AdaptiveComputedTorque.update` returns: the torque to send, and the
+    error, estimates and acceleration it was computed with."""
+
     effort: Vector  # commanded joint torque, Nm
     error: Vector  # E = theta_d - theta, rad
     estimates: Vector  # p^ after this cycle's update

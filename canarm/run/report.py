@@ -84,6 +84,9 @@ def bus_section(result: RunResult) -> dict[str, Any]:
 
 
 def build_report(result: RunResult, baseline: RunResult | None = None) -> dict[str, Any]:
+    """The report of a run, as report.json holds it: parameters, tracking, adaptation, bus,
+    timing, drives, events and the resolved scenario (and the baseline's tracking, compared,
+    when ``baseline`` is given)."""
     setup = result.setup
     s = setup.scenario
     names = list(setup.names)
