@@ -114,7 +114,8 @@ def test_every_page_is_in_the_nav() -> None:
 
 def test_no_issue_numbers_in_user_documentation() -> None:
     for page in [README, *DOCS.rglob("*.md")]:
-        assert not re.search(r"\bissues? \d+|#\d+\b", page.read_text(), re.I), page.name
+        # "issue 10", "issues 8 and 10", "(#12)", "PR 12"; not a candump frame such as 080#01
+        assert not re.search(r"\b(issues?|PR) #?\d+|\(#\d+\)", page.read_text(), re.I), page.name
 
 
 def test_every_old_readme_heading_has_a_home() -> None:
