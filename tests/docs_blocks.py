@@ -15,6 +15,7 @@ the site and on GitHub):
                                   clone (it installs); the suite runs CMD in its stead
 ``<!-- output name=first -->``    this ``text`` block is the stdout of the run ``first``
 ``<!-- output name=x mask=RE -->`` ... compared with RE (a regular expression) masked too
+``<!-- output name=x stderr -->`` ... the run's stderr (an error message) instead
 ``<!-- not-run: REASON -->``      a block that is not run, and why (say it on the page too)
 
 Blocks of one page run in order in one working directory that stands for the root of a clone
@@ -209,6 +210,11 @@ def run(page: Path, cwd: Path) -> list[dict]:
     return json.loads(out.read_text())
 
 
+def stream(b: Block) -> str:
+    """Which of its run's streams an output block shows."""
+    return "stderr" if "stderr" in b.opts else "stdout"
+
+
 def shown(text: str) -> dict[str, str]:
     """Each output block's text, by the name of the run it shows."""
     return {b.opts["name"]: b.code for b in blocks(text) if b.kind == "output"}
@@ -221,7 +227,7 @@ def with_outputs(text: str, results: list[dict]) -> str:
     lines = text.split("\n")
     for b in reversed(blocks(text)):
         if b.kind == "output":
-            new = by_name[b.opts["name"]]["stdout"]
+            new = by_name[b.opts["name"]][stream(b)]
             if mask(new, b.opts.get("mask", "")) != mask(b.code, b.opts.get("mask", "")):
                 lines[b.start:b.end] = new.rstrip("\n").split("\n")
     return "\n".join(lines)

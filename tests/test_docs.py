@@ -219,14 +219,14 @@ def test_page_commands_run_and_print_what_the_page_shows(page: Path, tmp_path: P
     results = db.run(page, tmp_path)
     for r in results:
         assert r["ok"], f"{page.name}:{r['line']}: exit {r['status']}\n{r['code']}\n{r['stdout'][-2000:]}{r['stderr'][-3000:]}"
-    by_name = {r["name"]: r["stdout"] for r in results if r["name"]}
+    by_name = {r["name"]: r for r in results if r["name"]}
     for b in db.blocks(text):
         if b.kind == "output":
             extra = b.opts.get("mask", "")
-            assert db.mask(b.code, extra) == db.mask(by_name[b.opts["name"]], extra), \
+            assert db.mask(b.code, extra) == db.mask(by_name[b.opts["name"]][db.stream(b)], extra), \
                 f"{page.name}:{b.line}: the output shown is stale: run scripts/docs-outputs"
     if page.name == "getting-started.md":
-        _check_plots(tmp_path, by_name["first"])
+        _check_plots(tmp_path, by_name["first"]["stdout"])
 
 
 def _check_plots(cwd: Path, first_run: str) -> None:
