@@ -59,7 +59,7 @@ nav:
   - From rehearsal to real drives:
       - real-drives.md
       # at merge: - Drive units: drive-units.md            (the defaults branch)
-      # at merge: - CANopen behaviour: canopen-behaviour.md (the behaviour branch)
+      - CANopen behaviour: canopen-behaviour.md
       # at merge: - Power-up: power-up.md                   (the bringup branch)
   - Real time and HIL:
       - realtime.md
