@@ -23,7 +23,9 @@ with its venv: ``.venv`` (the running interpreter's), ``scripts``, ``studies``, 
 the checkout's, and ``.venv/bin`` is first on PATH.  Shown output is compared after `MASKS`
 (what legitimately changes from run to run: wall times, the time in a run directory's name).
 
-    python tests/docs_blocks.py write PAGE...        run PAGE's blocks, rewrite its output blocks
+    python tests/docs_blocks.py write [--fresh] PAGE...   run PAGE's blocks, rewrite its output
+                                                          blocks (--fresh: also where only masked
+                                                          parts such as wall times differ)
     python tests/docs_blocks.py run PAGE DIR JSON    run PAGE's blocks in DIR, results to JSON
     python tests/docs_blocks.py quick-start README   print the quick start's commands (.ci/run)
 """
@@ -220,20 +222,21 @@ def shown(text: str) -> dict[str, str]:
     return {b.opts["name"]: b.code for b in blocks(text) if b.kind == "output"}
 
 
-def with_outputs(text: str, results: list[dict]) -> str:
+def with_outputs(text: str, results: list[dict], fresh: bool = False) -> str:
     """``text`` with every output block replaced by the stdout of its run, unless the two differ
-    only in what is masked (so that a re-run changes no file when nothing changed)."""
+    only in what is masked (so that a re-run changes no file when nothing changed) and not
+    ``fresh``."""
     by_name = {r["name"]: r for r in results if r["name"]}
     lines = text.split("\n")
     for b in reversed(blocks(text)):
         if b.kind == "output":
             new = by_name[b.opts["name"]][stream(b)]
-            if mask(new, b.opts.get("mask", "")) != mask(b.code, b.opts.get("mask", "")):
+            if fresh or mask(new, b.opts.get("mask", "")) != mask(b.code, b.opts.get("mask", "")):
                 lines[b.start:b.end] = new.rstrip("\n").split("\n")
     return "\n".join(lines)
 
 
-def _write(pages: list[Path]) -> int:
+def _write(pages: list[Path], fresh: bool = False) -> int:
     for page in pages:
         with tempfile.TemporaryDirectory(prefix="canarm-docs-") as tmp:
             results = run(page, Path(tmp))
@@ -243,7 +246,7 @@ def _write(pages: list[Path]) -> int:
         if bad:
             return 1
         text = page.read_text()
-        new = with_outputs(text, results)
+        new = with_outputs(text, results, fresh)
         if new != text:
             page.write_text(new)
         took = sum(r["wall_s"] or 0 for r in results)
@@ -281,7 +284,7 @@ def quick_start(readme: Path) -> str:
 if __name__ == "__main__":
     cmd, *rest = sys.argv[1:] or ["help"]
     if cmd == "write":
-        sys.exit(_write([Path(p) for p in rest]))
+        sys.exit(_write([Path(p) for p in rest if p != "--fresh"], fresh="--fresh" in rest))
     if cmd == "run":
         page, cwd, out = rest
         Path(out).write_text(json.dumps(run_page(Path(page).read_text(), Path(cwd))))
