@@ -64,7 +64,7 @@ nav:
   - Real time and HIL:
       - realtime.md
       # at merge: - The timing report: realtime-timing.md   (the realtime branch)
-  # at merge: - Analyse a real bus: analyze.md              (the analyze branch)
+  - Analyse a real bus: analyze.md
   - URDF arms: urdf.md
   - Safety and faults: safety.md
   - Sweeps and Dask: sweeps.md
