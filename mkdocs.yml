@@ -60,10 +60,10 @@ nav:
       - real-drives.md
       # at merge: - Drive units: drive-units.md            (the defaults branch)
       - CANopen behaviour: canopen-behaviour.md
-      # at merge: - Power-up: power-up.md                   (the bringup branch)
+      - Power-up: power-up.md
   - Real time and HIL:
       - realtime.md
-      # at merge: - The timing report: realtime-timing.md   (the realtime branch)
+      - The timing report: realtime-timing.md
   - Analyse a real bus: analyze.md
   - URDF arms: urdf.md
   - Safety and faults: safety.md
