@@ -108,7 +108,6 @@ class Drive:
             encoder_increments=self.scaling.counts_per_rev,
             max_torque_permille=min(0x7FFF, math.floor(self.config.max_torque_Nm / self.scaling.torque_step_Nm + 1e-9)),
             heartbeat_ms=round(self.config.heartbeat_period_s * 1000),
-            rpdo_deadline_ms=round(self.config.rpdo_timeout_s * 1000),
         )
         self.comm = DriveComm(self.node, build_dictionary(self.node, defaults), powered=lambda: self.powered,
                               operational=lambda: self.nmt is NmtState.OPERATIONAL)

@@ -12,8 +12,9 @@ again after every accepted SDO write:
   a change of its data, with inhibit time 0x18xx:03 and event timer 0x18xx:05);
 - the heartbeat producer time 0x1017, the consumer heartbeat 0x1016:1 (node, time), the
   SYNC COB-ID 0x1005 and period 0x1006, the EMCY COB-ID 0x1014;
-- the wire scaling from 0x6076 (mNm) and 0x608F (increments per revolution), and the
-  saturation from 0x6072 (per mille).
+- the wire scaling from 0x6076 (mNm), 0x608F (increments per revolution), 0x6091 (gear),
+  0x607E (polarity), 0x607C (home offset) and 0x60A9 (velocity unit), and the saturation
+  from 0x6072 (per mille).
 
 Timing rules follow CANopenNode ``301/CO_PDO.c`` (``CO_TPDO_process``, ``CO_RPDO_process``).
 One canarm choice on top: a synchronous TPDO that carries the statusword is also sent at
@@ -32,7 +33,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from protocol.od import PDO_COUNT, PDO_NOT_VALID, RPDO_COMM, TPDO_COMM
 from protocol.pdo import PdoCodec, PdoMappingError, compile_pdo
-from protocol.scaling import DriveScaling
+from protocol.scaling import VELOCITY_UNIT_URAD_PER_S, DriveScaling
 
 from .objects import DriveObjects
 from .sdo_server import SdoServer
@@ -191,8 +192,12 @@ class DriveComm:
         self._event_slots = [t for t in self.tpdos if t.transmission > 240]
         rated_mNm = int(v[(0x6076, 0)])
         increments, revolutions = int(v[(0x608F, 1)]), int(v[(0x608F, 2)])
+        gear = int(v.get((0x6091, 1), 1)) / max(1, int(v.get((0x6091, 2), 1)))
         self.scaling = DriveScaling(rated_torque_Nm=rated_mNm / 1000.0,
-                                    counts_per_rev=max(1, increments // max(1, revolutions)))
+                                    counts_per_rev=max(1, increments // max(1, revolutions)),
+                                    gear_ratio=gear or 1.0, polarity=int(v.get((0x607E, 0), 0)),
+                                    zero_counts=int(v.get((0x607C, 0), 0)),
+                                    velocity_unit=int(v.get((0x60A9, 0), VELOCITY_UNIT_URAD_PER_S)))
         self.max_torque_permille = int(v[(0x6072, 0)])
         self.heartbeat_s = int(v[(0x1017, 0)]) / 1e3
         hb = int(v[(0x1016, 1)])

@@ -25,15 +25,17 @@ Rules and where they come from:
   EMCY CAN-ID cannot change while the producer is enabled -- 0x06090030; 0x1019 = 1 or
   above 240 is 0x06090030, and 0x1019 changes only while 0x1006 = 0 (0x08000022);
 - the device-state rules of canarm's drive (a vendor's choice, as on real drives):
-  scaling and timing objects (0x1006, 0x6076, 0x608F, 0x60C2) cannot change while the
-  power stage is on (0x08000022); 0x1010 "store parameters" is refused (0x08000020): a
-  simulated drive has no non-volatile memory, its power-on values are the scenario's;
+  scaling and timing objects (0x1006, 0x6076, 0x607C, 0x607E, 0x608F, 0x6091, 0x60A9, 0x60C2)
+  cannot change while the power stage is on (0x08000022); 0x1010 "store parameters" is
+  refused (0x08000020): a simulated drive has no non-volatile memory, its power-on values
+  are the scenario's;
 - an object a valid RPDO carries can be written by SDO at any time, as in CANopenNode
   (its OD variable is written at once); the drive applies it as that RPDO would
   (``firmware_sim.drive``);
 - value sets: 0x6060 accepts only 0 and 10 (0x06090030); 0x1003:0 accepts only 0, which
   clears the error history; 0x1003:n above the number of errors answers 0x08000024 (no
-  data), as CANopenNode's ``OD_read_1003``.
+  data), as CANopenNode's ``OD_read_1003``; 0x60A9 only the velocity units
+  :mod:`protocol.scaling` converts.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from protocol.od import (
     PDO_COUNT, PDO_MAX_ENTRIES, PDO_NOT_VALID, RPDO_COMM, RPDO_MAP, SUPPORTED_MODES, TPDO_COMM, TPDO_MAP,
 )
 from protocol.pdo import PdoMappingError, compile_pdo, struct_code
+from protocol.scaling import VELOCITY_UNIT_NAMES
 from protocol.sdo import SdoAbortCode
 
 __all__ = ["SdoAbort", "DriveObjects", "restricted_can_id", "PROCESS_VALUES"]
@@ -58,7 +61,7 @@ PROCESS_VALUES: Final = frozenset({0x603F, 0x6041, 0x6064, 0x606C, 0x6077})
 Value = int | float | str | bytes
 
 #: Objects whose change would rescale or retime a running drive.
-_POWERED_LOCKED: Final = frozenset({0x1006, 0x6076, 0x608F, 0x60C2})
+_POWERED_LOCKED: Final = frozenset({0x1006, 0x6076, 0x607C, 0x607E, 0x608F, 0x6091, 0x60A9, 0x60C2})
 _STRING_TYPES: Final = (dt.VISIBLE_STRING, dt.OCTET_STRING, dt.UNICODE_STRING, dt.DOMAIN)
 
 
@@ -219,6 +222,8 @@ class DriveObjects:
             raise SdoAbort(SdoAbortCode.CANNOT_STORE, index, sub, "no non-volatile memory in a simulated drive")
         if index == 0x6060 and value not in SUPPORTED_MODES:
             raise SdoAbort(SdoAbortCode.VALUE_RANGE, index, sub, f"mode {value} not supported (0x6502)")
+        if index == 0x60A9 and value not in VELOCITY_UNIT_NAMES:
+            raise SdoAbort(SdoAbortCode.VALUE_RANGE, index, sub, f"velocity unit 0x{value:08X} not supported")
         if index == 0x1003 and sub == 0 and value != 0:
             raise SdoAbort(SdoAbortCode.VALUE_RANGE, index, sub, "only 0 (clear) may be written")
         if index in _POWERED_LOCKED and self.powered():

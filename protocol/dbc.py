@@ -63,7 +63,9 @@ def _dbc_signal(sig: Signal, start_bit: int, scaling: DriveScaling,
         scale = 1  # an int keeps the DBC factor "1", not "1.0"
     choices = ({int(m): m.name for m in sig.choices}
                if sig.choices is not None else None)
-    conversion = BaseConversion.factory(scale=scale, offset=0, choices=choices,
+    offset = sig.si_offset(scaling)
+    offset = _tidy(offset) if offset else 0
+    conversion = BaseConversion.factory(scale=scale, offset=offset, choices=choices,
                                         is_float=False)
     lo, hi = sig.minimum, sig.maximum
     if sig.allowed is not None:
@@ -75,8 +77,8 @@ def _dbc_signal(sig: Signal, start_bit: int, scaling: DriveScaling,
         byte_order="little_endian",
         is_signed=sig.is_signed,
         conversion=conversion,
-        minimum=_tidy(lo * scale),
-        maximum=_tidy(hi * scale),
+        minimum=_tidy(min(lo * scale, hi * scale) + offset),
+        maximum=_tidy(max(lo * scale, hi * scale) + offset),
         unit=sig.unit or None,
         comment=_signal_comment(sig) or None,
         receivers=receivers,

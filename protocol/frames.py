@@ -190,6 +190,7 @@ class Signal:
     choices: type[IntEnum] | None = None
     strict: bool = False
     allowed: range | None = None
+    offset_by: str | None = None  # the DriveScaling attribute of an SI offset (the joint's zero)
 
     def __post_init__(self) -> None:
         if self.type not in _INT_TYPES and not (
@@ -229,6 +230,10 @@ class Signal:
     def maximum(self) -> int:
         """Largest raw value of the wire type (bytes: as unsigned integer)."""
         return (1 << self.bits) - 1 if self.is_bytes else _INT_TYPES[self.type][4]
+
+    def si_offset(self, scaling: DriveScaling) -> float:
+        """What the SI value adds to raw x scale for this deployment (0: none)."""
+        return float(getattr(scaling, self.offset_by)) if self.offset_by is not None else 0.0
 
     def si_scale(self, scaling: DriveScaling) -> float:
         """SI units per raw count for this deployment."""
@@ -376,13 +381,13 @@ TPDO1_FRAME: Final = FrameDef(
     name="TPDO1",
     function=Function.TPDO1,
     signals=(
-        Signal("position", "i32", scale=None, scaled_by="position_step_rad",
+        Signal("position", "i32", scale=None, scaled_by="rad_per_count", offset_by="minus_zero_rad",
                unit="rad", index=0x6064, raw_unit="counts",
                comment="position actual value, encoder counts "
-                       "(DriveScaling.counts_per_rev per revolution)"),
-        Signal("velocity", "i32", scale=VELOCITY_UNIT_RADPS, unit="rad/s",
-               index=0x606C, raw_unit="urad/s",
-               comment="velocity actual value, 1e-6 rad/s per count"),
+                       "(0x608F per motor revolution, 0x6091 gear, 0x607E sign, 0x607C zero)"),
+        Signal("velocity", "i32", scale=None, scaled_by="radps_per_raw", unit="rad/s",
+               index=0x606C, raw_unit="0x60A9",
+               comment="velocity actual value in the unit of 0x60A9 (canarm's default: 1e-6 rad/s per count)"),
     ),
     length=8,
     per_node=True,

@@ -5,15 +5,19 @@ Modelled with python-canopen's ``ObjectDictionary`` / ``ODVariable`` / ``ODRecor
 The drive's firmware serves this dictionary over SDO and the controller's master reads the
 same definition (or a vendor's EDS) to commission a drive.
 
-The scenario's ``drive.*`` values are the power-on defaults, as a vendor's EDS defaults are
-(:class:`DriveDefaults`): rated torque -> 0x6076 (mNm), encoder counts -> 0x608F:1,
-max torque -> 0x6072 (per mille of rated), heartbeat -> 0x1017, RPDO deadline -> 0x1400:05,
-SYNC period -> 0x1006, and so on.
+The scenario's ``drive.*`` values are the power-on defaults only where a vendor's EDS sets
+them (:class:`DriveDefaults`): rated torque -> 0x6076 (mNm), encoder counts -> 0x608F:1,
+max torque -> 0x6072 (per mille of rated), gear -> 0x6091, velocity unit -> 0x60A9,
+polarity -> 0x607E, heartbeat -> 0x1017, the reaction codes.  The timing objects power up as
+a CiA 301 device's do (CANopenNode's defaults): 0x1006 = 0 (no SYNC monitoring), 0x1019 = 0
+(SYNC without a counter), 0x14xx:05 = 0 (no RPDO deadline), 0x1016 empty; a master that
+wants them writes them while commissioning (canarm's does, from its scenario).
 
-Units the dictionary does not spell out: 0x606C velocity actual value is in 1e-6 rad/s
-(canarm's wire unit, :data:`protocol.scaling.VELOCITY_UNIT_RADPS`; a real drive states its
-own in 0x60A9); 0x6064 is in encoder increments (0x608F:1 per 0x608F:2 revolutions);
-torques are per mille of 0x6076.
+Units: 0x6064 is in encoder increments (0x608F:1 per 0x608F:2 motor revolutions, 0x6091:1
+motor revolutions per 0x6091:2 joint revolutions, negated when 0x607E bit 7 is set, counted
+from 0x607C); 0x606C in the unit 0x60A9 states (:mod:`protocol.scaling`: canarm's 1e-6 rad/s
+by default, or increments/s, or motor rpm; negated when 0x607E bit 6 is set); torques are
+per mille of 0x6076.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from canopen.objectdictionary import ODArray, ObjectDictionary, ODRecord, ODVari
 from canopen.objectdictionary import datatypes as dt
 
 from .cia402 import MODE_CST
+from .scaling import VELOCITY_UNIT_URAD_PER_S, VELOCITY_UNITS, gear_fraction
 
 __all__ = [
     "DEVICE_TYPE", "VENDOR_ID", "PRODUCT_CODE", "REVISION", "DEVICE_NAME", "CST_SUPPORTED",
@@ -111,8 +116,12 @@ class DriveDefaults:
     motor_revolutions: int = 1  # 0x608F:2
     max_torque_permille: int = 3000  # 0x6072
     heartbeat_ms: int = 100  # 0x1017
-    rpdo_deadline_ms: int = 10  # 0x1400:05
-    sync_period_us: int = 1000  # 0x1006
+    interpolation_period_us: int = 1000  # 0x60C2 (the drive's nominal cycle; not 0x1006)
+    gear_motor_revolutions: int = 1  # 0x6091:1
+    gear_shaft_revolutions: int = 1  # 0x6091:2
+    velocity_unit: int = VELOCITY_UNIT_URAD_PER_S  # 0x60A9
+    polarity: int = 0  # 0x607E
+    home_offset: int = 0  # 0x607C: 0x6064 at joint angle 0
     tpdo2_every: int = 20  # 0x1801:02
     quick_stop_option: int = 0  # 0x605A: 0 disable drive function, 2 quick-stop ramp
     fault_reaction_option: int = 0  # 0x605E: 0 disable drive function, 2 ramp
@@ -129,14 +138,18 @@ class DriveDefaults:
 
         Raises ValueError naming the key when a value does not fit its object."""
         rated = float(drive.rated_torque_Nm)
+        gear = gear_fraction(float(getattr(drive, "gear_ratio", 1.0)))
         return cls(
             rated_torque_mNm=_whole(rated * 1000.0, "drive.rated_torque_Nm (x1000 -> 0x6076 mNm)", 1, 0xFFFF_FFFF),
             encoder_increments=_whole(drive.encoder_counts_per_rev, "drive.encoder_counts_per_rev (0x608F:1)",
                                       1, 0xFFFF_FFFF),
             max_torque_permille=min(0x7FFF, math.floor(float(drive.max_torque_Nm) / rated * 1000.0 + 1e-9)),
             heartbeat_ms=_whole(drive.heartbeat_ms, "drive.heartbeat_ms (0x1017, whole ms)", 0, 0xFFFF),
-            rpdo_deadline_ms=_whole(drive.rpdo_timeout_ms, "drive.rpdo_timeout_ms (0x1400:05, whole ms)", 0, 0xFFFF),
-            sync_period_us=_whole(1e6 / rate_hz, "timing.rate_hz (1e6 / rate -> 0x1006, whole us)", 1, 0xFFFF_FFFF),
+            interpolation_period_us=_whole(1e6 / rate_hz, "timing.rate_hz (1e6 / rate -> 0x60C2, whole us)",
+                                           1, 0xFFFF_FFFF),
+            gear_motor_revolutions=gear[0], gear_shaft_revolutions=gear[1],
+            velocity_unit=VELOCITY_UNITS[getattr(drive, "velocity_unit", "urad_per_s")],
+            polarity=int(getattr(drive, "polarity", 0)),
             tpdo2_every=_whole(tpdo2_every, "bus.tpdo2_every (0x1801:02)", 1, 240),
             quick_stop_option=2 if drive.quick_stop_reaction == "ramp" else 0,
             fault_reaction_option=2 if drive.fault_reaction == "ramp" else 0,
@@ -214,11 +227,11 @@ def build_dictionary(node: int, defaults: DriveDefaults = DriveDefaults()) -> Ob
         *[_var(f"Standard error field {i}", 0x1003, i, U32, "ro", 0) for i in range(1, 9)],
     ])
     add(_var("COB-ID SYNC message", 0x1005, 0, U32, "rw", 0x80))
-    add(_var("Communication cycle period", 0x1006, 0, U32, "rw", d.sync_period_us, unit="us",
+    add(_var("Communication cycle period", 0x1006, 0, U32, "rw", 0, unit="us",
              description="SYNC loss after 1.5 x this period once it is non-zero"))
     add(_var("Synchronous window length", 0x1007, 0, U32, "rw", 0, unit="us"))
     add(_var("Manufacturer device name", 0x1008, 0, dt.VISIBLE_STRING, "const", DEVICE_NAME))
-    add(_var("Synchronous counter overflow value", 0x1019, 0, U8, "rw", 240, lo=0, hi=240,
+    add(_var("Synchronous counter overflow value", 0x1019, 0, U8, "rw", 0, lo=0, hi=240,
              description="0: SYNC carries no counter (0 data bytes); 2..240: a counter (1 byte)"))
     _record(od, ODArray, "Store parameters", 0x1010, [
         _var("Highest sub-index supported", 0x1010, 0, U8, "ro", 1),
@@ -255,7 +268,7 @@ def build_dictionary(node: int, defaults: DriveDefaults = DriveDefaults()) -> Ob
             _var("COB-ID used by RPDO", RPDO_COMM + k, 1, U32, "rw", cob | (0 if valid else PDO_NOT_VALID),
                  relative=f"$NODEID+0x{_RPDO_BASE[k] | (0 if valid else PDO_NOT_VALID):X}"),
             _var("Transmission type", RPDO_COMM + k, 2, U8, "rw", 1),
-            _var("Event timer", RPDO_COMM + k, 5, U16, "rw", d.rpdo_deadline_ms if k == 0 else 0, unit="ms",
+            _var("Event timer", RPDO_COMM + k, 5, U16, "rw", 0, unit="ms",
                  description="RPDO deadline: EMCY 0x8250 when no RPDO for this long; 0 disables"),
         ])
         _mapping(od, RPDO_MAP + k, f"RPDO mapping parameter {k + 1}", entries)
@@ -288,7 +301,11 @@ def build_dictionary(node: int, defaults: DriveDefaults = DriveDefaults()) -> Ob
              description="0 no mode, 10 cyclic synchronous torque; others are refused"))
     add(_var("Modes of operation display", 0x6061, 0, I8, "ro", MODE_NONE, mappable=True))
     add(_var("Position actual value", 0x6064, 0, I32, "ro", 0, mappable=True, unit="inc"))
-    add(_var("Velocity actual value", 0x606C, 0, I32, "ro", 0, mappable=True, unit="1e-6 rad/s"))
+    add(_var("Velocity actual value", 0x606C, 0, I32, "ro", 0, mappable=True, unit="0x60A9"))
+    add(_var("Home offset", 0x607C, 0, I32, "rw", d.home_offset, unit="inc",
+             description="the joint's zero: 0x6064 reads this many increments at joint angle 0"))
+    add(_var("Polarity", 0x607E, 0, U8, "rw", d.polarity,
+             description="bit 7 position negated, bit 6 velocity negated"))
     add(_var("Target torque", 0x6071, 0, I16, "rw", 0, mappable=True, unit="permille of 0x6076"))
     add(_var("Max torque", 0x6072, 0, U16, "rw", d.max_torque_permille, mappable=True, lo=0, hi=0x7FFF,
              unit="permille of 0x6076"))
@@ -299,7 +316,15 @@ def build_dictionary(node: int, defaults: DriveDefaults = DriveDefaults()) -> Ob
         _var("Encoder increments", 0x608F, 1, U32, "rw", d.encoder_increments, lo=1, hi=0xFFFF_FFFF),
         _var("Motor revolutions", 0x608F, 2, U32, "rw", d.motor_revolutions, lo=1, hi=0xFFFF_FFFF),
     ])
-    ip_value, ip_index = interpolation_period(d.sync_period_us * 1e-6)
+    _record(od, ODArray, "Gear ratio", 0x6091, [
+        _var("Highest sub-index supported", 0x6091, 0, U8, "ro", 2),
+        _var("Motor revolutions", 0x6091, 1, U32, "rw", d.gear_motor_revolutions, lo=1, hi=0xFFFF_FFFF),
+        _var("Shaft revolutions", 0x6091, 2, U32, "rw", d.gear_shaft_revolutions, lo=1, hi=0xFFFF_FFFF),
+    ])
+    add(_var("SI unit velocity", 0x60A9, 0, U32, "rw", d.velocity_unit,
+             description="CiA 402-2: prefix, numerator, denominator; 0x00B44700 rpm, 0x00B50300 inc/s, "
+                         "0xFA100300 1e-6 rad/s"))
+    ip_value, ip_index = interpolation_period(d.interpolation_period_us * 1e-6)
     _record(od, ODRecord, "Interpolation time period", 0x60C2, [
         _var("Highest sub-index supported", 0x60C2, 0, U8, "ro", 2),
         _var("Interpolation time period value", 0x60C2, 1, U8, "rw", ip_value),

@@ -24,12 +24,12 @@ def test_defaults_compile_to_todays_wire() -> None:
     c = _comm()
     assert list(c.rpdos) == [0x200 + NODE]
     r = c.rpdos[0x200 + NODE]
-    assert r.synchronous and r.deadline_s == 0.010 and r.codec.objects == ((0x6040, 0), (0x6071, 0))
+    assert r.synchronous and r.deadline_s == 0.0 and r.codec.objects  # no deadline until a master sets one == ((0x6040, 0), (0x6071, 0))
     assert [(t.cob_id, t.transmission, t.carries_statusword) for t in c.tpdos] == \
         [(0x180 + NODE, 1, False), (0x280 + NODE, 20, True)]
     assert c.scaling.rated_torque_Nm == 100.0 and c.scaling.counts_per_rev == 2**20
     assert c.max_torque_permille == 3000 and c.heartbeat_s == 0.1 and c.consumer is None
-    assert c.sync_cob_id == 0x80 and c.sync_period_s == 0.001 and c.emcy_cob_id == 0x80 + NODE
+    assert c.sync_cob_id == 0x80 and c.sync_period_s == 0.0  # no SYNC monitoring until 0x1006 is written and c.emcy_cob_id == 0x80 + NODE
 
 
 def test_sync_frames_follow_transmission_types() -> None:
@@ -81,7 +81,8 @@ def test_reconfigured_by_sdo() -> None:
 
 
 def test_rpdo_deadline_and_mode_mapping() -> None:
-    c = _comm(rpdo_deadline_ms=25)
+    c = _comm()
+    _write(c, 0x1400, 5, 25)
     assert c.rpdos[0x200 + NODE].deadline_s == 0.025
     _write(c, 0x1400, 1, (0x200 + NODE) | 1 << 31)
     assert c.rpdos == {}

@@ -10,6 +10,7 @@ from protocol import frames as pf
 from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
 from protocol.frames import NmtCommand
+from tests.drive_harness import commission
 
 PERIOD = 0.001
 
@@ -21,6 +22,7 @@ class Drives:
         self.sim.send = lambda cob, data, t: self.sent.append((cob, bytes(data), t))
         self.t = 0.0
         self.sim.start(0.0)
+        commission(self.sim, mode=False)  # what canarm's master writes (0x6060 is up to each test)
 
     def write(self, node: int, index: int, sub: int, data: bytes) -> sdo.SdoResponse:
         self.sent.clear()

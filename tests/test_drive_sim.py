@@ -24,6 +24,7 @@ from protocol import frames as pf
 from protocol import sdo
 from protocol.cia402 import MODE_CST, PowerState, state_from_statusword
 from protocol.frames import Function, NmtCommand
+from tests.drive_harness import commission
 
 S = PowerState
 NODES = (1, 2)
@@ -40,8 +41,7 @@ class Rig:
         self.counter = 1
         self.k = 0  # SYNCs sent
         self.sim.start(0.0)
-        for n in NODES:  # what a master's commissioning does first: 0x6060 = 10 (CST) by SDO
-            self.sim.handle(0x600 + n, sdo.encode_request(sdo.InitiateDownload(0x6060, 0, True, 1, bytes([10]))), 0.0)
+        commission(self.sim)  # what canarm's master writes first, 0x1019 and 0x6060 = 10 (CST) among them
         self.sim.handle(Function.NMT, pf.encode_nmt(pf.Nmt(NmtCommand.START, 0)), 0.0)
         self.sent.clear()  # boot-up heartbeats, SDO responses
 

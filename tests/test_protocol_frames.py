@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import struct
 
 import pytest
@@ -45,6 +47,7 @@ from protocol import (
     lookup,
     next_sync_counter,
 )
+from protocol.scaling import DriveScaling
 from protocol.frames import (
     EMCY_FRAME,
     FRAME_BY_NAME,
@@ -87,7 +90,11 @@ def test_frames_table_is_consistent() -> None:
             TPDO2_FRAME.length, NMT_FRAME.length, HEARTBEAT_FRAME.length,
             EMCY_FRAME.length) == (1, 4, 8, 7, 2, 1, 8)
     assert RPDO1_FRAME.signal("target_torque").index == 0x6071
-    assert TPDO1_FRAME.signal("velocity").scale == 1e-6
+    # the velocity's unit is the drive's 0x60A9: canarm's 1e-6 rad/s by default
+    assert TPDO1_FRAME.signal("velocity").si_scale(DriveScaling()) == 1e-6
+    assert TPDO1_FRAME.signal("velocity").si_scale(DriveScaling(counts_per_rev=4096, gear_ratio=100,
+                                                                velocity_unit=0x00B44700)) == \
+        pytest.approx(2 * math.pi / 6000)
     assert [s.index for s in TPDO2_FRAME.signals] == [0x6041, 0x6077, 0x603F, 0x6061]
 
 

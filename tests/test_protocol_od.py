@@ -76,13 +76,20 @@ def test_scenario_values_become_power_on_defaults() -> None:
     assert v[(0x6072, 0)].default == 3000
     assert v[(0x608F, 1)].default == 4096 and v[(0x608F, 2)].default == 1
     assert v[(0x1017, 0)].default == 50
-    assert v[(0x1400, 5)].default == 8
-    assert v[(0x1006, 0)].default == 2000
+    # the timing objects power up as a CiA 301 device's do, whatever the scenario: commissioning sets them
+    assert v[(0x1400, 5)].default == 0 and v[(0x1006, 0)].default == 0 and v[(0x1019, 0)].default == 0
+    assert v[(0x1016, 1)].default == 0
+    assert v[(0x6091, 1)].default == 1 and v[(0x60A9, 0)].default == 0xFA100300 and v[(0x607E, 0)].default == 0
     assert (v[(0x60C2, 1)].default, v[(0x60C2, 2)].default) == (2, -3)
     assert v[(0x1801, 2)].default == 10
     assert v[(0x605A, 0)].default == 2 and v[(0x605E, 0)].default == 0
     with pytest.raises(ValueError, match="drive.heartbeat_ms"):
         DriveDefaults.from_scenario(SimpleNamespace(**{**drive, "heartbeat_ms": 2.5}), rate_hz=500.0)
+    units = DriveDefaults.from_scenario(SimpleNamespace(**drive, gear_ratio=2.5, velocity_unit="rpm", polarity=0xC0),
+                                        rate_hz=500.0)
+    v = _variables(build_dictionary(2, units))
+    assert (v[(0x6091, 1)].default, v[(0x6091, 2)].default) == (5, 2)
+    assert v[(0x60A9, 0)].default == 0x00B44700 and v[(0x607E, 0)].default == 0xC0
 
 
 def test_interpolation_period() -> None:

@@ -24,6 +24,7 @@ from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
 from protocol.errors import ProtocolError
 from protocol.frames import NmtCommand, NmtState
+from tests.drive_harness import commission
 
 PAPER_TOLERANCE = {"m1": 0.02, "m2": 0.02, "k1": 0.10, "v1": 0.15, "k2": 0.05, "v2": 0.05}
 
@@ -39,9 +40,7 @@ class Drives:
         self.T = self.setup.period_s
         self.t = 0.0
         self.sim.start(0.0)
-        for d in self.sim.drives:  # what a master's commissioning does first: 0x6060 = 10 (CST) by SDO
-            self.sim.handle(0x600 + d.node, sdo.encode_request(sdo.InitiateDownload(0x6060, 0, True, 1, bytes([10]))),
-                            0.0)
+        commission(self.sim)  # what canarm's master writes first, 0x1019 and 0x6060 = 10 (CST) among them
         self.sent = [f for f in self.sent if f[0] & 0x780 != 0x580]
 
     def nmt(self, command: NmtCommand, node: int = 0) -> None:
