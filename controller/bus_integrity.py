@@ -52,7 +52,10 @@ class ForeignFrameWatch:
         self._sent: deque[tuple[int, bytes]] = deque(maxlen=_ECHO_WINDOW)
 
     def sent(self, cid: int, data: bytes) -> None:
-        if self.loopback:
+        # only frames whose echo comes back through `received`: an SDO or heartbeat echo is
+        # never matched, and a long commissioning without SYNC would push the own ids' echoes
+        # beyond the resync window
+        if self.loopback and cid in self.own_ids:
             self._sent.append((cid, bytes(data)))
 
     def received(self, cid: int, data: bytes) -> bool:

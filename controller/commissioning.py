@@ -1,17 +1,28 @@
 """Commissioning a drive over SDO before any cyclic traffic, as Lely and ros2_canopen do it.
 
-The order (issue 8; Lely ``nmt_boot.c`` / ``dcfgen``, ros2_canopen ``motor.cpp``):
+The order (Lely ``nmt_boot.c`` / ``dcfgen``, ros2_canopen ``motor.cpp``):
 
-1. 0x1000 and 0x1018:1..4, each checked against ``expect`` where a value is given;
-2. 0x6502, refusing a drive without cyclic synchronous torque (bit 9);
-3. the scaling: 0x6076 rated torque, 0x6072 max torque, 0x608F:1/2 encoder resolution --
-   the master converts with the drive's values, not the scenario's;
+1. 0x1000, refusing a device whose profile is not CiA 402 (a drive); 0x1018:1, and 0x1018:2..4
+   where the EDS has them, each checked against ``expect`` where a value is given;
+2. 0x6502 where the EDS has it, refusing a drive without cyclic synchronous torque (bit 9);
+   without it, CST is checked by step 6;
+3. the scaling: 0x6076 rated torque; and where the EDS has them 0x6072 max torque, 0x608F:1/2
+   encoder resolution, 0x6091 gear, 0x607E polarity, 0x607C home offset (the joint's zero,
+   unless the plan gives ``zero_counts``), 0x60A9 velocity unit -- the master converts with
+   the drive's values, and uses the plan's (the scenario's) where an optional one is absent;
 4. the configuration in dcfgen's order: 0x1016 (the drive consumes the master's heartbeat),
    0x1017, then each PDO -- COB-ID with bit 31 (disabled), transmission type, event timer /
    inhibit time, mapping sub0 = 0, the entries, sub0 = n, the COB-ID enabled -- PDOs the
-   plan does not use disabled, then 0x1006 and the extra ``sdo`` writes in order;
+   plan does not use disabled, then 0x1006 = 0, 0x1019 (CiA 301 lets it change only while
+   0x1006 is 0), 0x1006 and the extra ``sdo`` writes in order;
 5. every value written is read back and compared;
 6. 0x6060 = mode (10), then 0x6061 polled until it follows.
+
+An optional object the EDS lists but the drive answers "no such object" (0x06020000,
+0x06090011) for is absent too.  Every object left out is a line of ``skipped``
+("absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (300 Nm)"), shown by
+``canarm control --configure-only``; the plan (``canarm.scenario.drives``) leaves out the
+writes the EDS has no object for.
 
 NMT start and the CiA 402 enable sequence come after, from the loop.
 
@@ -41,7 +52,8 @@ from typing import Any, NamedTuple
 from canopen.objectdictionary import ObjectDictionary, ObjectDictionaryError, ODVariable
 
 from protocol.od import CST_SUPPORTED, PDO_NOT_VALID, RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP, map_entry
-from protocol.scaling import DriveScaling
+from protocol.scaling import (VELOCITY_UNIT_INC_PER_S, VELOCITY_UNIT_NAMES, VELOCITY_UNIT_RPM,
+                              VELOCITY_UNIT_URAD_PER_S, DriveScaling)
 from protocol.sdo import SdoAbortCode, abort_meaning
 
 from .adaptive import ControllerError
@@ -49,10 +61,14 @@ from .sdo_client import SdoTransfer, SdoTransferError
 
 __all__ = [
     "CommissioningError", "Expect", "PdoConfig", "DrivePlan", "Found", "Commissioner", "MODE_CST",
-    "PREDEFINED_RPDO", "PREDEFINED_TPDO",
+    "PREDEFINED_RPDO", "PREDEFINED_TPDO", "PROFILE_DRIVE",
 ]
 
 MODE_CST = 10
+#: CiA 402 in 0x1000's low 16 bits: a drive.
+PROFILE_DRIVE = 402
+#: Aborts that say an object is not there (an optional read then answers None).
+_ABSENT = frozenset({SdoAbortCode.NO_OBJECT, SdoAbortCode.NO_SUBINDEX})
 PREDEFINED_RPDO = (0x200, 0x300, 0x400, 0x500)
 PREDEFINED_TPDO = (0x180, 0x280, 0x380, 0x480)
 
@@ -99,32 +115,42 @@ class DrivePlan:
     mode: int = MODE_CST
     sdo: tuple[tuple[int, int, Any], ...] = ()
     mode_timeout_s: float = 0.5
+    sync_counter_overflow: int | None = None  # 0x1019, when the master's SYNC carries a counter
+    #: what the master uses where the drive lacks the optional object
+    max_torque_Nm: float = 300.0  # 0x6072
+    counts_per_rev: int = 2**20  # 0x608F
+    zero_counts: int | None = None  # the joint's zero; None: 0x607C where the drive has it
+    skipped: tuple[str, ...] = ()  # what the plan left out, and why (the --configure-only table)
 
 
 class Found(NamedTuple):
-    """What the master read from a drive before configuring it."""
+    """What the master read from a drive before configuring it (None: the object is absent)."""
 
     device_type: int
-    identity: tuple[int, int, int, int]
-    supported_modes: int
+    identity: tuple[int, int | None, int | None, int | None]
+    supported_modes: int | None
     rated_torque_mNm: int
-    max_torque_permille: int
+    max_torque_permille: int | None
     encoder_increments: int
     motor_revolutions: int
+    max_torque_Nm: float
+    gear: tuple[int, int] = (1, 1)  # 0x6091:1 motor / 0x6091:2 shaft revolutions
+    polarity: int = 0  # 0x607E
+    zero_counts: int = 0  # 0x607C, or the plan's zero_counts
+    velocity_unit: int = VELOCITY_UNIT_URAD_PER_S  # 0x60A9
 
     @property
     def scaling(self) -> DriveScaling:
         return DriveScaling(rated_torque_Nm=self.rated_torque_mNm / 1000.0,
-                            counts_per_rev=self.encoder_increments // self.motor_revolutions)
-
-    @property
-    def max_torque_Nm(self) -> float:
-        return self.max_torque_permille * self.rated_torque_mNm / 1e6
+                            counts_per_rev=self.encoder_increments // self.motor_revolutions,
+                            gear_ratio=self.gear[0] / self.gear[1], polarity=self.polarity,
+                            zero_counts=self.zero_counts, velocity_unit=self.velocity_unit)
 
 
 class _Read(NamedTuple):
     index: int
     sub: int
+    optional: bool = False  # an abort "no such object" answers None instead of failing
 
 
 class _Write(NamedTuple):
@@ -142,6 +168,7 @@ class Commissioner:
     retries: int = 1
     found: Found | None = None
     written: list[tuple[int, int, str, Any]] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)  # "absent: 0x6072, ..." lines for the table
     started_s: float | None = None
     finished_s: float | None = None
     error: CommissioningError | None = None
@@ -156,6 +183,7 @@ class Commissioner:
     strays: int = 0  # answers dropped: late ones, or ones to another request
     _now: float = 0.0
     _outbox: list[bytes] = field(default_factory=list)
+    _absent: bool = False
 
     @property
     def node(self) -> int:
@@ -223,6 +251,12 @@ class Commissioner:
         try:
             nxt = tr.on_response(data)
         except SdoTransferError as exc:
+            op = self._op
+            if exc.by_server and isinstance(op, _Read) and op.optional and exc.code in _ABSENT:
+                self._transfer = None  # an optional object the EDS lists but the drive lacks
+                self._absent = True
+                self._advance(None)
+                return self.flush()
             if tr.abort_request is not None:
                 self._outbox.append(tr.abort_request)
             raise self._fail(f"{self._where(exc.index, exc.sub)}: {'' if exc.by_server else 'client '}abort "
@@ -316,29 +350,91 @@ class Commissioner:
         if want and got != want:  # 0 / None: not checked (Lely)
             raise CommissioningError(f"{self._where(index, sub)} is 0x{got:08X}, expected 0x{want:08X}")
 
+    def _has(self, index: int, sub: int = 0) -> bool:
+        return self._var(index, sub) is not None
+
+    def _skip(self, index: int, sub: int | None, why: str) -> None:
+        self.skipped.append(f"absent: 0x{index:04X}{'' if sub is None else f':{sub:02X}'}, {why}")
+
+    def _read_optional(self, index: int, sub: int, why: str) -> Generator[_Read, Any, Any]:
+        """An optional object: read where the EDS lists it, None (and a table line) where the
+        EDS or the drive lacks it."""
+        if not self._has(index, sub):
+            self._skip(index, sub if sub and self._has(index, 0) else None, why)  # the whole object, or one sub
+            return None
+        self._absent = False
+        value = yield _Read(index, sub, optional=True)
+        if self._absent:
+            self._skip(index, sub if sub else None, f"{why} (the drive answered: no such object)")
+            return None
+        return self._integer(index, sub, value)
+
+    def _integer(self, index: int, sub: int, value: Any) -> int:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise CommissioningError(f"{self._where(index, sub)}: expected an integer, got {value!r}")
+        return value
+
     def _steps(self) -> Generator[_Read | _Write, Any, None]:
         p, e = self.plan, self.plan.expect
-        device_type = yield _Read(0x1000, 0)
+        device_type = self._integer(0x1000, 0, (yield _Read(0x1000, 0)))
         self._check(0x1000, 0, device_type, e.device_type)
-        identity = []
-        for sub, want in ((1, e.vendor_id), (2, e.product_code), (3, e.revision), (4, None)):
-            value = yield _Read(0x1018, sub)
-            self._check(0x1018, sub, value, want)
+        if device_type & 0xFFFF != PROFILE_DRIVE:
+            raise CommissioningError(f"{self._where(0x1000, 0)} is 0x{device_type:08X}: device profile "
+                                     f"{device_type & 0xFFFF}, not CiA 402; canarm drives CiA 402 drives only")
+        identity: list[int | None] = [self._integer(0x1018, 1, (yield _Read(0x1018, 1)))]
+        self._check(0x1018, 1, identity[0], e.vendor_id)  # type: ignore[arg-type]
+        for sub, want, what in ((2, e.product_code, "product code"), (3, e.revision, "revision"),
+                                (4, None, "serial number")):
+            if want and not self._has(0x1018, sub):
+                raise CommissioningError(f"{self._where(0x1018, sub)}: expected {what} 0x{want:08X}, "
+                                         f"but the EDS has no such object")
+            value = yield from self._read_optional(0x1018, sub, f"the {what} is not checked")
+            if value is None and want:
+                raise CommissioningError(f"{self._where(0x1018, sub)}: expected {what} 0x{want:08X}, "
+                                         f"but the drive has no such object")
+            if value is not None:
+                self._check(0x1018, sub, value, want)
             identity.append(value)
-        modes = yield _Read(0x6502, 0)
-        if p.mode == MODE_CST and not modes & CST_SUPPORTED:
+        modes = yield from self._read_optional(0x6502, 0, "CST is checked by writing 0x6060 = 10 and reading 0x6061")
+        if modes is not None and p.mode == MODE_CST and not modes & CST_SUPPORTED:
             raise CommissioningError(f"{self._where(0x6502, 0)} is 0x{modes:08X}: no cyclic synchronous torque "
                                      f"(bit 9), which canarm needs")
-        rated = yield _Read(0x6076, 0)
-        max_torque = yield _Read(0x6072, 0)
-        increments = yield _Read(0x608F, 1)
-        revolutions = yield _Read(0x608F, 2)
+        rated = self._integer(0x6076, 0, (yield _Read(0x6076, 0)))
         if not rated:
             raise CommissioningError(f"{self._where(0x6076, 0)} is 0: no torque scaling")
-        if not revolutions or increments % revolutions:
+        max_torque = yield from self._read_optional(
+            0x6072, 0, f"the torque limit is the scenario's drive.max_torque_Nm ({p.max_torque_Nm:g} Nm)")
+        increments = yield from self._read_optional(
+            0x608F, 1, f"the encoder resolution is the scenario's drive.encoder_counts_per_rev ({p.counts_per_rev})")
+        revolutions = (yield from self._read_optional(0x608F, 2, "1 motor revolution")) if increments is not None \
+            else None
+        if increments is None:
+            increments, revolutions = p.counts_per_rev, 1
+        revolutions = 1 if revolutions is None else revolutions
+        if increments <= 0 or revolutions <= 0 or increments % revolutions:
             raise CommissioningError(f"{self._where(0x608F, 1)}: {increments} increments per {revolutions} "
                                      f"revolution(s) is not a whole number of counts per revolution")
-        self.found = Found(device_type, tuple(identity), modes, rated, max_torque, increments, revolutions)  # type: ignore[arg-type]
+        motor = yield from self._read_optional(0x6091, 1, "gear 1:1")
+        shaft = (yield from self._read_optional(0x6091, 2, "gear 1:1")) if motor is not None else None
+        if motor is not None and (not motor or shaft == 0):
+            raise CommissioningError(f"{self._where(0x6091, 1 if not motor else 2)} is 0: no gear ratio")
+        polarity = yield from self._read_optional(0x607E, 0, "polarity 0 (neither position nor velocity negated)")
+        if p.zero_counts is not None:
+            zero = p.zero_counts
+        else:
+            zero = yield from self._read_optional(0x607C, 0, "the joint's zero is 0x6064 = 0")
+        unit = yield from self._read_optional(0x60A9, 0, "velocity taken in increments/s (CiA 402's unit)")
+        if unit is None:
+            unit = VELOCITY_UNIT_INC_PER_S
+        if unit not in VELOCITY_UNIT_NAMES:
+            raise CommissioningError(f"{self._where(0x60A9, 0)} is 0x{unit:08X}: a velocity unit canarm cannot "
+                                     f"convert (it knows 1e-6 rad/s 0x{VELOCITY_UNIT_URAD_PER_S:08X}, increments/s "
+                                     f"0x{VELOCITY_UNIT_INC_PER_S:08X} and rpm 0x{VELOCITY_UNIT_RPM:08X})")
+        self.found = Found(device_type, tuple(identity), modes, rated, max_torque, increments,  # type: ignore[arg-type]
+                           revolutions,
+                           max_torque * rated / 1e6 if max_torque is not None else p.max_torque_Nm,
+                           (motor, shaft or 1) if motor is not None else (1, 1), polarity or 0, zero or 0, unit)
+        self.skipped += p.skipped
 
         writes: list[_Write] = []
         if p.heartbeat_consumer is not None:
@@ -367,6 +463,11 @@ class Commissioner:
                     writes.append(_Write(mapping + k, i, map_entry(index, sub, bits)))
                 writes.append(_Write(mapping + k, 0, len(cfg.mapping)))
                 writes.append(_Write(comm + k, 1, cob))
+        if p.sync_counter_overflow is not None:
+            # CiA 301 (CO_SYNC.c): 0x1019 changes only while 0x1006 is 0, so 0x1006 goes to 0 first
+            if self._has(0x1006):
+                writes.append(_Write(0x1006, 0, 0))
+            writes.append(_Write(0x1019, 0, p.sync_counter_overflow))
         if p.sync_period_us is not None:
             writes.append(_Write(0x1006, 0, p.sync_period_us))
         writes += [_Write(i, s, v) for i, s, v in p.sdo]

@@ -24,7 +24,7 @@ import can
 from protocol import frames as pf
 from protocol.cia402 import MODE_CST, ControlCommand, PowerState, state_from_statusword
 from protocol.errors import FrameLengthError, ProtocolError
-from protocol.frames import VELOCITY_UNIT_RADPS, Function
+from protocol.frames import Function
 from protocol.message import Frame
 from protocol.od import DEFAULT_RPDO_MAPS, DEFAULT_TPDO_MAPS, build_dictionary, map_entry
 from protocol.pdo import PdoCodec, compile_pdo
@@ -156,7 +156,9 @@ class CanMaster:
         return out
 
     def _rescale(self) -> None:
-        self._rad_per_count = [sc.counts_to_rad(1) for sc in self.scalings]
+        self._rad_per_count = [sc.rad_per_count for sc in self.scalings]
+        self._zero_rad = [sc.zero_rad for sc in self.scalings]  # the joint's zero (0x607C or zero_counts)
+        self._radps_per_raw = [sc.radps_per_raw for sc in self.scalings]  # the 0x60A9 unit, 0x607E sign
         self._to_permille = [sc.torque_to_permille for sc in self.scalings]
         self._to_Nm = [sc.permille_to_torque for sc in self.scalings]
         self.scaling = self.scalings[0]
@@ -330,10 +332,11 @@ class CanMaster:
     def read(self) -> JointState:
         """The latest feedback, in rad and rad/s."""
         if len(self.nodes) == 2:  # the paper's arm: no list comprehensions for two values
-            (c1, c2), (p1, p2), (v1, v2) = self.position_counts, self._rad_per_count, self.velocity_raw
-            return JointState([c1 * p1, c2 * p2], [v1 * VELOCITY_UNIT_RADPS, v2 * VELOCITY_UNIT_RADPS])
-        return JointState([c * p for c, p in zip(self.position_counts, self._rad_per_count)],
-                          [v * VELOCITY_UNIT_RADPS for v in self.velocity_raw])
+            (c1, c2), (p1, p2), (z1, z2) = self.position_counts, self._rad_per_count, self._zero_rad
+            (v1, v2), (w1, w2) = self.velocity_raw, self._radps_per_raw
+            return JointState([c1 * p1 - z1, c2 * p2 - z2], [v1 * w1, v2 * w2])
+        return JointState([c * p - z for c, p, z in zip(self.position_counts, self._rad_per_count, self._zero_rad)],
+                          [v * w for v, w in zip(self.velocity_raw, self._radps_per_raw)])
 
     def frame_counts(self) -> dict[str, int]:
         """Frames seen on the bus (sent and received), by kind."""

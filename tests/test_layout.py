@@ -137,3 +137,41 @@ def test_no_import_circles() -> None:
 
 def test_the_cycle_finder_finds_a_cycle() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def _sub_rooms(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """The graph between canarm's sub-packages (canarm.scenario, canarm.commission, ...) and
+    the other rooms: a module importing another package's module makes its package depend on
+    that package, as importing ``canarm.scenario.schema`` runs ``canarm/scenario/__init__``."""
+    def room(mod: str) -> str:
+        parts = mod.split(".")
+        return ".".join(parts[:2]) if parts[0] == "canarm" and len(parts) > 2 else mod if parts[0] == "canarm" \
+            else parts[0]
+
+    out: dict[str, set[str]] = {}
+    for mod, deps in graph.items():
+        for dep in deps:
+            if room(dep) != room(mod):
+                out.setdefault(room(mod), set()).add(room(dep))
+    return out
+
+
+#: Known and still open: canarm.commission.command opens its bus with canarm.hil.buses, the hil
+#: room builds on canarm.run, and canarm.run's loop commissions with canarm.commission.plans.
+#: Listed so that any other circle fails; remove the entry when the bus opening moves down.
+KNOWN_SUB_PACKAGE_CIRCLES = [["canarm.commission", "canarm.hil", "canarm.run"]]
+
+
+def test_no_circle_between_canarm_sub_packages() -> None:
+    # e.g. canarm.scenario.loader -> canarm.commission.plans -> canarm.scenario.schema (inside a
+    # function) is a circle between the two rooms even though no module imports itself back
+    circles = _cycles(_sub_rooms(GRAPH))
+    assert not any("canarm.scenario" in c for c in circles), circles
+    assert circles == KNOWN_SUB_PACKAGE_CIRCLES
+
+
+def test_the_sub_package_graph_sees_a_circle_through_a_function() -> None:
+    graph = {"canarm.scenario.loader": {"canarm.commission.plans"}, "canarm.commission.plans": {"canarm.scenario.schema"},
+             "canarm.scenario.schema": set()}
+    assert _cycles(_sub_rooms(graph)) == [["canarm.commission", "canarm.scenario"]]
+    assert _cycles(graph) == []  # what the module graph alone missed

@@ -119,6 +119,7 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
         "feedback_wait_us": run.wait_ns / 1e3,
         "cycles": result.cycles_done,
         "bus_cycles": bus_cycles,
+        "syncs": bus_cycles - result.syncless_cycles,  # no SYNC before every drive is commissioned
         "bringup_cycles": result.bringup_cycles,
         "trajectory_start_bus_s": result.trajectory_start_bus_s,
         "missed_cycles": run.missed,
@@ -235,7 +236,7 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     cl, up = t["command_latency_us"], t["update_us"]
     b = report["bus"]
     lines = [
-        f"real time: {t['bus_cycles']} SYNCs at {t['rate_hz']:g} Hz, missed cycles {t['missed_cycles']} "
+        f"real time: {t['bus_cycles']} cycles ({t['syncs']} SYNCs) at {t['rate_hz']:g} Hz, missed cycles {t['missed_cycles']} "
         f"({t['missed_percent']:.3f} %), overruns {t['overruns']}, feedback timeouts {t['feedback_timeouts']}",
         _missed_line(t),
         f"|period error| (us): p50 {_f(pe['p50'], '.2f')}  p99 {_f(pe['p99'], '.2f')}  p99.9 {_f(pe['p999'], '.2f')}  "
@@ -317,7 +318,8 @@ def markdown(report: dict[str, Any]) -> str:
         f"{s['bus']['interface']} "
         + (", ".join(f"`{x['channel']}`" for x in s['bus']['buses']) if s['bus'].get('buses') else f"`{s['bus']['channel']}`")
         + f", {t['rate_hz']:g} Hz, spin {t['spin_us']:g} us, "
-        f"{t['cycles']} control cycles ({t['bus_cycles']} SYNCs, {t['bringup_cycles']} for bring-up), "
+        f"{t['cycles']} control cycles ({t['bus_cycles']} bus cycles, {t['syncs']} SYNCs, {t['bringup_cycles']} for "
+        "bring-up), "
         f"{t['hil_wall_s']:.2f} s of loop.",
         "",
         "## Timing (microseconds; the floor is measured in the same run)",

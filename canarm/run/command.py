@@ -90,14 +90,13 @@ def scenarios() -> int:
 
 def dbc(args: argparse.Namespace, s: scn.Scenario) -> int:
     from protocol.dbc import dbc_text
-    from protocol.scaling import DriveScaling
 
     from ..commission.plans import pdo_frames
+    from ..scenario.drives import power_on_scaling
 
     text = dbc_text(
         nodes=s.bus.nodes,
-        scaling=DriveScaling(rated_torque_Nm=s.drive.rated_torque_Nm,
-                             counts_per_rev=s.drive.encoder_counts_per_rev),
+        scaling=power_on_scaling(s, s.bus.nodes[0]),  # the units in force: 0x608F, 0x6091, 0x607E, 0x60A9
         pdos=pdo_frames(s),  # the mapping the master writes (drives.*.rpdo / tpdo)
         master_node=s.master.node_id,
     )

@@ -46,6 +46,10 @@ class Phase(Enum):
     DONE = "done"
 
 
+#: Read every cycle: module globals, not enum attribute lookups.
+_RUN, _BOOT, _CONFIGURE = Phase.RUN, Phase.BOOT, Phase.CONFIGURE
+
+
 class ControllerLoop:
     """A careful CANopen master around the controller, one `after_feedback` per SYNC.
 
@@ -145,7 +149,11 @@ class ControllerLoop:
                 self.result.commissioning_s = {c.node: c.seconds for c in self.bringup.commissioners}
                 self.result.drive_scaling = {
                     node: {"rated_torque_Nm": sc.rated_torque_Nm, "counts_per_rev": sc.counts_per_rev,
-                           "max_torque_Nm": t}
+                           "max_torque_Nm": t, "gear_ratio": sc.gear_ratio, "polarity": sc.polarity,
+                           "zero_counts": sc.zero_counts, "velocity_unit": sc.velocity_unit_name,
+                           # what one count of 0x6064 / 0x606C is at the joint
+                           "position_resolution_rad": sc.position_step_rad,
+                           "velocity_resolution_radps": sc.velocity_step_radps}
                     for node, sc, t in zip(self.master.nodes, self.master.scalings, self.master.max_torques_Nm)}
                 self._enter(Phase.ENABLE, t_bus)
         elif phase is Phase.ENABLE:
@@ -203,6 +211,13 @@ class ControllerLoop:
     def sync(self, t_bus: float) -> None:
         """Start a cycle: SYNC at bus time ``t_bus`` (also the master's clock for receipts)."""
         self.master.now_s = t_bus
+        phase = self.phase
+        if phase is not _RUN and (phase is _BOOT or phase is _CONFIGURE):
+            # no SYNC before every drive is commissioned: its 0x1019 may not yet expect the
+            # counter canarm's SYNC carries (CiA 301 devices power up with 0x1019 = 0)
+            self.master.heartbeat(t_bus)
+            self.result.syncless_cycles += 1
+            return
         self.master.send_sync(t_bus)
 
     def interrupt(self, reason: str = "interrupted") -> None:
@@ -325,10 +340,13 @@ class ControllerLoop:
         r.bus_frames = self.master.frame_counts()
         r.bus_frame_lengths = dict(self.master.tx + self.master.rx)
         masters = self.master.masters if isinstance(self.master, MasterGroup) else [self.master]
-        r.bus_time_s = masters[0].frame_counts().get("SYNC", 0) * self.period_s  # one SYNC per cycle and bus
+        # one SYNC per cycle and bus, and the cycles of boot-up and commissioning, which send none
+        quiet_s = r.syncless_cycles * self.period_s
+        r.bus_time_s = masters[0].frame_counts().get("SYNC", 0) * self.period_s + quiet_s
         if len(masters) > 1:
             r.buses = [{"channel": m.channel_name, "nodes": list(m.nodes), "frames": m.frame_counts(),
-                        "frame_lengths": dict(m.tx + m.rx), "seconds": m.frame_counts().get("SYNC", 0) * self.period_s}
+                        "frame_lengths": dict(m.tx + m.rx),
+                        "seconds": m.frame_counts().get("SYNC", 0) * self.period_s + quiet_s}
                        for m in masters]
         r.rx_errors = {"controller": dict(self.master.rx_errors)}
         return r

@@ -36,6 +36,7 @@ class RunResult:
     true_parameters: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (cycles, r)
     cycles_done: int = 0
     bringup_cycles: int = 0
+    syncless_cycles: int = 0  # bus cycles before the first SYNC (boot-up and commissioning)
     commissioning_s: dict = field(default_factory=dict)  # node -> bus seconds its commissioning took
     drive_scaling: dict = field(default_factory=dict)  # node -> the scaling the master read from the drive
     drives_found: dict = field(default_factory=dict)  # node -> how bring-up found it (bringup.Discovery)

@@ -391,7 +391,7 @@ def _cross_checks(s: Scenario, data: dict) -> None:
         raise ScenarioError("trajectory.sines: kind 'sines' needs at least one term")
     from protocol.od import DriveDefaults
 
-    from ..commission.plans import DrivesError, check
+    from .drives import DrivesError, check
 
     try:
         DriveDefaults.from_scenario(s.drive, s.timing.rate_hz, b.tpdo2_every)  # the drive's dictionary defaults

@@ -191,7 +191,15 @@ class Drive(_Section):
         gt=0, description="rated torque: the wire carries torque in per mille of it, N·m")] = 100.0
     max_torque_Nm: Annotated[float, Meta(gt=0, description="torque saturation, N·m")] = 300.0
     encoder_counts_per_rev: Annotated[int, Meta(
-        ge=4, le=2 ** 30, extra={"default_text": "2²⁰"}, description="encoder counts per revolution")] = 2**20
+        ge=4, le=2 ** 30, extra={"default_text": "2²⁰"},
+        description="encoder counts per motor revolution (0x608F)")] = 2**20
+    gear_ratio: Annotated[float, Meta(
+        gt=0, description="motor revolutions per joint revolution (0x6091); the master reads it")] = 1.0
+    velocity_unit: Annotated[Literal["urad_per_s", "inc_per_s", "rpm"], Meta(
+        description="the unit of 0x606C (0x60A9): 1e-6 rad/s at the joint, encoder increments/s, or motor "
+                    "rpm; the master reads it")] = "urad_per_s"
+    polarity: Annotated[Literal[0, 0xC0], Meta(
+        description="0x607E: 0, or 0xC0 (192: position and velocity negated); the master reads it")] = 0
     rpdo_timeout_ms: Annotated[float, Meta(
         gt=0, description="RPDO watchdog T_wd: no valid RPDO1 this long → fault, ms")] = 10.0
     sync_timeout_periods: Annotated[float, Meta(
@@ -429,6 +437,9 @@ class DriveSetup(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
     sdo_timeout_ms: Annotated[float, Meta(gt=0, description="each SDO transfer's timeout, ms (CANopenNode's client: 500)")] = 500.0
     sdo_retries: Annotated[int, Meta(ge=0, le=100, description="more attempts after a timeout")] = 1
     mode_timeout_s: Annotated[float, Meta(gt=0, description="how long 0x6061 may take to follow 0x6060, s")] = 0.5
+    zero_counts: Annotated[Optional[Annotated[int, Meta(ge=-2**31, le=2**31 - 1)]], Meta(
+        description="the joint's zero: 0x6064 at joint angle 0, increments (null: the drive's 0x607C home "
+                    "offset, or 0 where it has none)")] = None
 
 
 class Master(_Section):
