@@ -345,3 +345,204 @@ def test_master_node_id_must_be_free() -> None:
 
     with pytest.raises(scn.ScenarioError, match=r"master.node_id: expected a node id no drive uses"):
         scn.load({"master": {"node_id": 2}})
+
+
+# ---------------------------------------------------------------------------- sparse vendor EDS files
+
+MINIMAL = DATA / "minimal-cst-drive.eds"  # no 0x6072, 0x1006, 0x1016, 0x1019, RPDO deadline, 0x1018:2-4
+GEARED = DATA / "geared-rpm-drive.eds"  # gear 101:1, rpm, polarity 0xC0, home offset; no 0x6502, no 0x6072
+IO_MODULE = DATA / "io-module.eds"  # CiA 401: not a drive
+MINIMAL_TPDOS = {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
+                 2: {"mapping": [[0x6041, 0, 16], [0x6061, 0, 8]], "transmission": 20}}
+
+
+def _configure_local(channel: str, eds: Path, drives: dict, nodes: tuple[int, ...] = (NODE, NODE + 1)) -> tuple[list, list, str]:
+    from canarm.commission.plans import configure_only, table
+
+    local = [LocalDrive(channel, eds, node) for node in nodes]
+    for d in local:
+        d.node.nmt.send_command(0x80)
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        # a generous SDO timeout: python-canopen's server answers from a thread of a busy host
+        cs = configure_only(_scenario({"default": {"eds": str(eds), "sdo_timeout_ms": 2000, **drives}}, list(nodes)),
+                            bus, boot_timeout_s=5.0)
+        return cs, local, table(cs)
+    finally:
+        bus.shutdown()
+        for d in local:
+            d.close()
+
+
+def _reads_back(c: Commissioner, drive: LocalDrive) -> dict:
+    final = {(index, sub): value for index, sub, _, value in c.written}
+    od = drive.node.object_dictionary
+    for (index, sub), value in final.items():
+        var = drive.node.sdo[index] if isinstance(od[index], canopen.objectdictionary.ODVariable) \
+            else drive.node.sdo[index][sub]
+        assert var.raw == value, (hex(index), sub, var.raw, value)
+    return final
+
+
+def test_minimal_vendor_eds_commissions_and_names_what_it_skips() -> None:
+    cs, local, text = _configure_local("minimal-local", MINIMAL, {"tpdo": MINIMAL_TPDOS})
+    c = cs[0]
+    assert c.done and c.found is not None
+    final = _reads_back(c, local[0])
+    assert final[(0x1400, 1)] == 0x200 + NODE and final[(0x1A01, 0)] == 2 and final[(0x1801, 2)] == 20
+    assert not {0x1006, 0x1016, 0x1019, 0x6072} & {index for index, _ in final}
+    assert (0x1400, 5) not in final
+    assert local[0].node.sdo[0x6061].raw == 10
+    assert c.found.identity == (0x00000B0B, None, None, None) and c.found.max_torque_permille is None
+    assert c.found.max_torque_Nm == 300.0 and c.found.scaling.counts_per_rev == 0x20000
+    assert c.found.velocity_unit == 0x00B50300  # no 0x60A9: increments per second
+    for line in ("absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (300 Nm)",
+                 "absent: 0x1006, SYNC monitoring is not configured",
+                 "absent: 0x1016, the drive does not watch the master's heartbeat",
+                 "absent: 0x1400:05, the RPDO1 deadline (event timer) is not configured",
+                 "absent: 0x1019, the drive takes the master's SYNC as it comes",
+                 "absent: 0x1018:02, the product code is not checked",
+                 "absent: 0x6091, gear 1:1", "absent: 0x60A9, velocity taken in increments/s"):
+        assert line in text, line
+    assert "vendor 0x00000B0B, product absent" in text
+
+
+def test_factor_group_drive_commissions_and_its_units_are_read() -> None:
+    cs, local, text = _configure_local("geared-local", GEARED, {"tpdo": {
+        1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
+        2: {"mapping": [[0x6041, 0, 16], [0x6077, 0, 16]], "transmission": 20}},
+        "heartbeat_consumer_ms": 300})
+    c = cs[0]
+    final = _reads_back(c, local[0])
+    assert final[(0x1019, 0)] == 240 and final[(0x1006, 0)] == 1000 and final[(0x1400, 5)] == 10
+    assert [w[:2] for w in c.written].index((0x1019, 0)) < [w[:2] for w in c.written].index((0x1006, 0)) + 2
+    assert final[(0x1016, 1)] == 127 << 16 | 300
+    f = c.found
+    assert f is not None and f.supported_modes is None and local[0].node.sdo[0x6061].raw == 10
+    assert (f.gear, f.polarity, f.zero_counts, f.velocity_unit) == ((101, 1), 0xC0, -52000, 0x00B44700)
+    sc = f.scaling
+    # 4096 increments per motor revolution, 101 motor revolutions per joint revolution, negated
+    assert sc.counts_to_rad(-52000 - 4096 * 101) == pytest.approx(2 * 3.141592653589793, rel=1e-12)
+    assert sc.velocity_to_radps(-60) == pytest.approx(2 * 3.141592653589793 / 101, rel=1e-12)  # 60 rpm, negated
+    assert "absent: 0x6502, CST is checked by writing 0x6060 = 10 and reading 0x6061" in text
+    assert "gear 101:1, polarity 0xC0, zero -52000 inc, velocity unit 0x00B44700 (rpm)" in text
+
+
+def test_a_drive_that_does_not_take_cst_without_0x6502_is_refused() -> None:
+    eds = GEARED
+    drive = LocalDrive("geared-no-cst", eds)
+    drive._on_write = lambda *a: None  # type: ignore[method-assign]  # 0x6061 stays 0: no CST
+    drive.node._write_callbacks.clear()
+    od = canopen.import_od(str(eds), NODE)
+    try:
+        c = Commissioner(_plan(od=od, eds_name=eds.name, expect=Expect(), rpdo=(), tpdo=(), heartbeat_consumer=None,
+                               sdo=(), mode_timeout_s=0.2), timeout_s=0.5)
+        with pytest.raises(CommissioningError, match=r"^node 3: 0x6061:00 Modes of Operation Display \(geared-rpm-drive"
+                                                     r"\.eds\) is 0, not 10, 0.2 s after 0x6060 = 10$"):
+            _run_on_bus(c, "geared-no-cst")
+    finally:
+        drive.close()
+
+
+def test_explicit_ask_the_drive_cannot_do_is_one_line_exit_2(capsys: pytest.CaptureFixture[str],
+                                                             tmp_path: Path) -> None:
+    import yaml
+
+    from canarm import scenario as scn
+    from canarm.cli import main
+
+    with pytest.raises(scn.ScenarioError) as err:
+        _scenario({"default": {"eds": str(MINIMAL), "tpdo": MINIMAL_TPDOS, "heartbeat_consumer_ms": 300}}, [NODE, NODE + 1])
+    assert str(err.value) == ("drives.default.heartbeat_consumer_ms: minimal-cst-drive.eds has no 0x1016:01 "
+                              "(consumer heartbeat): this drive cannot watch the master's heartbeat")
+    with pytest.raises(scn.ScenarioError, match=r"drives.default.rpdo_deadline_ms: minimal-cst-drive.eds has no "
+                                                r"0x1400:05"):
+        _scenario({"default": {"eds": str(MINIMAL), "tpdo": MINIMAL_TPDOS, "rpdo_deadline_ms": 20}}, [NODE, NODE + 1])
+    with pytest.raises(scn.ScenarioError, match=r"drives.default.sync_period_us: minimal-cst-drive.eds has no 0x1006"):
+        _scenario({"default": {"eds": str(MINIMAL), "tpdo": MINIMAL_TPDOS, "sync_period_us": 1000}}, [NODE, NODE + 1])
+    path = tmp_path / "minimal.yaml"
+    path.write_text(yaml.safe_dump({"name": "minimal", "bus": {"nodes": [NODE, NODE + 1]}, "drives": {"default": {
+        "eds": str(MINIMAL), "tpdo": MINIMAL_TPDOS, "heartbeat_consumer_ms": 300}}}))
+    code = main(["dbc", str(path)])
+    err_text = capsys.readouterr().err
+    assert code == 2 and err_text.count("\n") == 1 and "0x1016" in err_text
+
+
+def test_a_device_that_is_not_a_drive_is_refused_naming_0x1000() -> None:
+    from canarm import scenario as scn
+
+    with pytest.raises(scn.ScenarioError) as err:
+        _scenario({"default": {"eds": str(IO_MODULE)}}, [NODE, NODE + 1])
+    assert str(err.value) == ("drives.default.eds: io-module.eds describes no drive: 0x1000 Device type is "
+                              "0x000F0191, device profile 401, not CiA 402")
+    # the device itself says so too, whatever EDS the master was given
+    drive = LocalDrive("io-module", IO_MODULE)
+    try:
+        c = Commissioner(_plan(od=canopen.import_od(str(MINIMAL), NODE), eds_name="minimal-cst-drive.eds",
+                               expect=Expect(), sdo=()), timeout_s=0.5)
+        with pytest.raises(CommissioningError) as err2:
+            _run_on_bus(c, "io-module")
+        assert str(err2.value) == ("node 3: 0x1000:00 Device Type (minimal-cst-drive.eds) is 0x000F0191: device "
+                                   "profile 401, not CiA 402; canarm drives CiA 402 drives only")
+    finally:
+        drive.close()
+
+
+class _Server:
+    """Our SDO server, with the answer to one object replaced."""
+
+    def __init__(self, index: int, sub: int, answer: bytes) -> None:
+        self.server = _drive()[1]
+        self.index, self.sub, self.answer = index, sub, answer
+
+    def handle(self, req: bytes, t: float) -> bytes | None:
+        if req[0] == 0x40 and struct.unpack_from("<HB", req, 1) == (self.index, self.sub):
+            return self.answer
+        return self.server.handle(req, t)
+
+
+def test_optional_identity_and_scaling_objects_the_drive_lacks_are_skipped() -> None:
+    for index, sub in ((0x1018, 2), (0x1018, 4), (0x608F, 1), (0x6072, 0)):
+        server = _Server(index, sub, ps.encode_response(ps.Abort(index, sub, SdoAbortCode.NO_SUBINDEX if sub
+                                                                 else SdoAbortCode.NO_OBJECT)))
+        c = Commissioner(_plan(expect=Expect(DEVICE_TYPE, VENDOR_ID), sdo=()))
+        _run(c, server)  # type: ignore[arg-type]
+        assert c.done, (hex(index), sub)
+        assert any(line.startswith(f"absent: 0x{index:04X}") and "the drive answered: no such object" in line
+                   for line in c.skipped)
+    assert c.found is not None and c.found.max_torque_Nm == 300.0  # the scenario's, without 0x6072
+
+
+@pytest.mark.parametrize("answer, fragment", [
+    (bytes([0x4F, 0x18, 0x10, 0x02, 0x07, 0, 0, 0]), "0x1018:02 Identity object: Product code (canarm-drive.eds): "
+                                                     "1 bytes do not fit its type"),
+    (bytes([0x43, 0x8F, 0x60, 0x01, 0, 0, 0, 0]), "0x608F:01"),  # 0 increments
+    (bytes([0x80, 0x18, 0x10, 0x03, 0x00, 0x00, 0x00, 0x08]), "0x1018:03 Identity object: Revision number "
+                                                              "(canarm-drive.eds): abort 0x08000000"),
+])
+def test_an_unexpected_answer_is_one_line_naming_the_object(answer: bytes, fragment: str) -> None:
+    index, sub = struct.unpack_from("<HB", answer, 1)
+    c = Commissioner(_plan(expect=Expect(), sdo=()))
+    with pytest.raises(CommissioningError) as err:
+        _run(c, _Server(index, sub, answer))  # type: ignore[arg-type]
+    assert fragment in str(err.value) and "\n" not in str(err.value)
+
+
+def test_an_unknown_velocity_unit_is_one_line(tmp_path: Path) -> None:
+    from canarm import scenario as scn
+
+    eds = tmp_path / "mm-per-s.eds"  # a linear axis: mm/s, which canarm cannot turn into a joint velocity
+    eds.write_text(GEARED.read_text().replace("DefaultValue=0x00B44700", "DefaultValue=0xFD010300"))
+    with pytest.raises(scn.ScenarioError) as err:
+        _scenario({"default": {"eds": str(eds), "tpdo": {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
+                                                         2: {"mapping": [[0x6041, 0, 16]], "transmission": 20}}}},
+                  [NODE, NODE + 1])
+    assert str(err.value) == ("drives.default.eds: mm-per-s.eds's 0x60A9 SI unit velocity 0xFD010300 is a unit canarm "
+                              "cannot convert (it knows 0xFA100300 1e-6 rad/s, 0x00B50300 increments/s, 0x00B44700 rpm)")
+    # the drive itself answering such a unit (whatever its EDS says) stops commissioning in one line
+    objects, server = _drive()
+    objects.values[(0x60A9, 0)] = 0xFD010300
+    with pytest.raises(CommissioningError) as err2:
+        _run(Commissioner(_plan(sdo=())), server)
+    assert str(err2.value).startswith("node 3: 0x60A9:00 SI unit velocity (canarm-drive.eds) is 0xFD010300: a velocity "
+                                      "unit canarm cannot convert")

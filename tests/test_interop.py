@@ -50,6 +50,7 @@ def test_python_canopen_p402_master_drives_canarm_sim(tmp_path: Path) -> None:
     assert seen["identity"] == [VENDOR_ID, PRODUCT_CODE, REVISION, 1]
     assert seen["device_name"] == DEVICE_NAME  # segmented upload
     assert seen["rated_torque_mNm"] == 100_000
+    assert seen["power_on"] == {"1006": 0, "1019": 0, "1400:05": 0, "1016:01": 0}  # CiA 301's defaults
     assert seen["tpdo2_transmission"] == 1  # python-canopen's PDO save (a download sequence)
     assert seen["pdo_read"] == {"rpdo1": [0x6040, 0x6071], "tpdo1": [0x6064, 0x606C],
                                 "tpdo2": [0x6041, 0x6077, 0x603F, 0x6061]}
@@ -240,10 +241,155 @@ def test_master_uses_the_drives_own_scaling(monkeypatch: pytest.MonkeyPatch) -> 
     result = run_lockstep(_paper())
     rep = build_report(result)
     assert rep["status"] == "completed", rep["error"]
-    assert rep["drives"]["scaling"]["1"] == {"rated_torque_Nm": 40.0, "counts_per_rev": 4096, "max_torque_Nm": 300.0}
+    sc = rep["drives"]["scaling"]["1"]
+    assert {k: sc[k] for k in ("rated_torque_Nm", "counts_per_rev", "max_torque_Nm")} == \
+        {"rated_torque_Nm": 40.0, "counts_per_rev": 4096, "max_torque_Nm": 300.0}
     assert base["drives"]["scaling"]["2"]["rated_torque_Nm"] == 100.0
     for a, b, name in zip(base["parameters"]["final"], rep["parameters"]["final"], base["parameters"]["names"]):
         assert b == pytest.approx(a, rel=0.01), name
     # 4096 counts per revolution quantize the position 256 times coarser: a little more RMS error
     for a, b in zip(base["tracking"]["rms_error_rad"], rep["tracking"]["rms_error_rad"]):
         assert a <= b < 1.3 * a
+
+
+def _with_drive_defaults(monkeypatch: pytest.MonkeyPatch, **changes: object) -> None:
+    """The simulator's drives power up with ``changes`` to their dictionary's defaults (the
+    arm behind them unchanged); the master learns them by commissioning only."""
+    import dataclasses
+
+    from canarm.run.setup import RunSetup
+    from firmware_sim.drive import DriveSimulator
+
+    original = RunSetup.simulator
+
+    def simulator(self: RunSetup) -> DriveSimulator:
+        sim = original(self)
+        return DriveSimulator(plant=sim.plant, nodes=[d.node for d in sim.drives], scaling=sim.scaling,
+                              config=sim.config, period_s=sim.period_s, tpdo2_every=sim.tpdo2_every,
+                              torque_noise_Nm=sim.torque_noise_Nm, seed=self.scenario.seed,
+                              parameter_events=sim.parameter_events,
+                              defaults=dataclasses.replace(sim.defaults, **changes))
+
+    monkeypatch.setattr(RunSetup, "simulator", simulator)
+
+
+def _joint_angles(out: Path) -> list[list[str]]:
+    lines = (out / "trace.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    keep = [i for i, name in enumerate(header) if name in ("t_s", "q1", "q2", "e1", "e2")]
+    assert len(keep) == 5, header
+    return [[row.split(",")[i] for i in keep] for row in lines[1:]]
+
+
+def test_polarity_and_zero_offset_give_the_master_the_same_joint_angles(monkeypatch: pytest.MonkeyPatch,
+                                                                        tmp_path: Path) -> None:
+    """0x607E = 0xC0 (position and velocity negated), a home offset 0x607C, and the same offset
+    given as drives.default.zero_counts instead: the master converts back to the same joint
+    angles and velocities, so the run is the default drive's."""
+    from canarm.run.lockstep import run_lockstep as run
+
+    def one(name: str, *overrides: str, **changes: object) -> dict:
+        monkeypatch.undo()
+        if changes:
+            _with_drive_defaults(monkeypatch, **changes)
+        out = tmp_path / name
+        out.mkdir()
+        return build_report(run(scn.load("paper", ["timing.duration_s=2", "output.plots=false", *overrides]),
+                                out_dir=out))
+
+    base = one("base")
+    flipped = one("flipped", polarity=0xC0)
+    assert flipped["drives"]["scaling"]["1"]["polarity"] == 0xC0
+    # negating the counts and the factor is exact: the same joint angles, errors, estimates, torques
+    assert len(_joint_angles(tmp_path / "base")) > 100
+    assert (tmp_path / "flipped" / "trace.csv").read_bytes() == (tmp_path / "base" / "trace.csv").read_bytes()
+    assert flipped["parameters"]["final"] == base["parameters"]["final"]
+    offset = one("offset", home_offset=-1_234_567)
+    assert offset["drives"]["scaling"]["2"]["zero_counts"] == -1_234_567
+    keyed = one("keyed", "drives.default.zero_counts=-1234567", home_offset=-1_234_567)
+    for name, r in (("offset", offset), ("keyed", keyed)):
+        for row_a, row_b in zip(_joint_angles(tmp_path / "base"), _joint_angles(tmp_path / name)):
+            assert [float(x) for x in row_b] == pytest.approx([float(x) for x in row_a], rel=1e-9, abs=1e-12)
+        for a, b in zip(base["parameters"]["final"], r["parameters"]["final"]):
+            assert b == pytest.approx(a, rel=1e-9, abs=1e-12)
+        for a, b in zip(base["tracking"]["rms_error_rad"], r["tracking"]["rms_error_rad"]):
+            assert b == pytest.approx(a, rel=1e-9)
+    # without the key or the home offset, the master sees the offset as a joint angle: not the same run
+    wrong = one("wrong", "drives.default.zero_counts=0", home_offset=-1_234_567)
+    assert wrong["parameters"]["final"] != base["parameters"]["final"]
+
+
+def test_a_geared_drive_in_increments_per_second_tracks_as_the_default_one() -> None:
+    """Gear 100, velocity in increments/s, 4096 increments per motor revolution, set on the
+    drive side only: the master reads 0x6091, 0x60A9 and 0x608F and tracks as well."""
+    base = build_report(run_lockstep(_paper()))
+    geared = build_report(run_lockstep(_paper("drive.gear_ratio=100", "drive.velocity_unit=inc_per_s",
+                                              "drive.encoder_counts_per_rev=4096")))
+    assert geared["status"] == "completed", geared["error"]
+    sc = geared["drives"]["scaling"]["1"]
+    assert (sc["gear_ratio"], sc["velocity_unit"], sc["counts_per_rev"]) == (100.0, "inc_per_s", 4096)
+    assert sc["velocity_resolution_radps"] == pytest.approx(2 * 3.141592653589793 / 409600)
+    for a, b, name in zip(base["parameters"]["final"], geared["parameters"]["final"], base["parameters"]["names"]):
+        assert b == pytest.approx(a, rel=0.01), name
+    for a, b in zip(base["tracking"]["rms_error_rad"], geared["tracking"]["rms_error_rad"]):
+        assert b < 1.5 * a
+
+
+def test_a_drive_in_motor_rpm_completes_and_states_its_resolution() -> None:
+    r = build_report(run_lockstep(_paper("drive.gear_ratio=100", "drive.velocity_unit=rpm")))
+    assert r["status"] == "completed", r["error"]
+    sc = r["drives"]["scaling"]["2"]
+    assert sc["velocity_unit"] == "rpm"
+    assert sc["velocity_resolution_radps"] == pytest.approx(1.047e-3, rel=1e-3)  # one motor rpm at the joint
+
+
+# ---------------------------------------------------------------------------- sparse vendor EDS over udp_multicast
+
+MINIMAL = Path(__file__).with_name("data") / "minimal-cst-drive.eds"
+GEARED = Path(__file__).with_name("data") / "geared-rpm-drive.eds"
+IO_MODULE = Path(__file__).with_name("data") / "io-module.eds"
+
+
+@needs_netns
+def test_configure_only_commissions_a_minimal_vendor_drive(tmp_path: Path) -> None:
+    pytest.importorskip("msgpack")
+    path = tmp_path / "minimal.yaml"
+    path.write_text(yaml.safe_dump({"name": "minimal", "bus": {"nodes": [3, 5]}, "drives": {"default": {
+        "eds": str(MINIMAL), "sdo_timeout_ms": 2000, "tpdo": {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
+                                      2: {"mapping": [[0x6041, 0, 16], [0x6061, 0, 8]], "transmission": 20}}}}}))
+    out = _configure(tmp_path, path, nodes=[3, 5], eds=MINIMAL)
+    assert out["returncode"] == 0, out["stderr"]
+    text = out["stdout"]
+    assert "absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (300 Nm)" in text
+    assert "absent: 0x1006, SYNC monitoring is not configured" in text and "absent: 0x1016" in text
+    assert "absent: 0x1400:05" in text
+    for node in (3, 5):
+        values = out["values"][str(node)]
+        assert values["1400:01"] == 0x200 + node and values["1A01:02"] == 0x60610008 and values["6061:00"] == 10
+        assert values["1017:00"] == 100
+
+
+@needs_netns
+def test_configure_only_commissions_a_factor_group_drive(tmp_path: Path) -> None:
+    pytest.importorskip("msgpack")
+    path = tmp_path / "geared.yaml"
+    path.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": [3, 5]}, "drives": {"default": {
+        "eds": str(GEARED), "heartbeat_consumer_ms": 300, "sdo_timeout_ms": 2000, "tpdo": ACME_TPDOS}}}))
+    out = _configure(tmp_path, path, nodes=[3, 5], eds=GEARED)
+    assert out["returncode"] == 0, out["stderr"]
+    text = out["stdout"]
+    assert "gear 101:1, polarity 0xC0, zero -52000 inc, velocity unit 0x00B44700 (rpm)" in text
+    assert "absent: 0x6502, CST is checked by writing 0x6060 = 10 and reading 0x6061" in text
+    for node in (3, 5):
+        values = out["values"][str(node)]
+        assert values["1019:00"] == 240 and values["1006:00"] == 1000 and values["1400:05"] == 10
+        assert values["1016:01"] == 127 << 16 | 300 and values["6061:00"] == 10
+
+
+def test_a_device_that_is_not_a_drive_is_refused_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    path = tmp_path / "io.yaml"
+    path.write_text(yaml.safe_dump({"name": "io", "bus": {"nodes": [3, 5]}, "drives": {"default": {"eds": str(IO_MODULE)}}}))
+    assert main(["control", str(path), "--configure-only", "--interface", "virtual", "--channel", "io-refused"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("canarm: error: drives.default.eds: io-module.eds describes no drive: 0x1000 Device type is "
+                   "0x000F0191, device profile 401, not CiA 402\n")

@@ -272,7 +272,9 @@ def test_udp_multicast_two_process_run_in_a_private_namespace(tmp_path: Path) ->
     _converged_directionally(r)
     sim = json.loads((out / "sim.json").read_text())
     assert sim["interface"] == "udp_multicast" and sim["status"] == "stopped"
-    assert sim["frames_rx"]["SYNC"] == r["timing"]["bus_cycles"] - r["bus"]["lost_by_kind"]["SYNC"]
+    # no SYNC before both drives are commissioned (their 0x1019 powers up 0)
+    assert 0 < r["timing"]["syncs"] < r["timing"]["bus_cycles"]
+    assert sim["frames_rx"]["SYNC"] == r["timing"]["syncs"] - r["bus"]["lost_by_kind"]["SYNC"]
 
 
 def _last_rpdo1_torques(bus_log: Path) -> dict[str, str]:

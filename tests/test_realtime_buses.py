@@ -45,7 +45,7 @@ def _check_buses(out: Path, channels: list[str], nodes: list[list[int]]) -> dict
     b = r["bus"]
     assert [x["channel"] for x in b["buses"]] == channels
     assert [x["nodes"] for x in b["buses"]] == nodes
-    cycles = r["timing"]["bus_cycles"]
+    cycles = r["timing"]["syncs"]  # the bus cycles after commissioning
     for x in b["buses"]:
         assert x["frames"]["SYNC"] == cycles, x["channel"]  # its own SYNC in every cycle
         assert x["frames"]["TPDO1"] > 0 and x["frames"]["RPDO1"] > 0, x["channel"]

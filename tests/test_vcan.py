@@ -365,7 +365,7 @@ def test_realtime_hil_on_two_socketcan_buses(vcan_buses: tuple[str, ...], hil_bu
                                  "--channel", ",".join(vcan_buses)], hil_buses_out)
     buses = report["bus"]["buses"]
     assert [x["channel"] for x in buses] == list(vcan_buses) and [x["nodes"] for x in buses] == [[1], [2]]
-    cycles = report["timing"]["bus_cycles"]
+    cycles = report["timing"]["syncs"]
     for x in buses:
         assert x["frames"]["SYNC"] == cycles and x["drive_side"]["syncs"] == cycles, x
     _check_tracking(report, _lockstep_reference(settings, hil_buses_out.parent / "hil-buses-lockstep",
@@ -417,7 +417,104 @@ def test_realtime_hil_on_two_socketcan_buses(vcan_buses: tuple[str, ...], hil_bu
 
 
 # --------------------------------------------------------------------------------------------
-# (d) canarm analyze of the tier's whole candump capture (after the runs above)
+# (d) commissioning a drive canarm did not write, over SocketCAN, as candump saw it
+# --------------------------------------------------------------------------------------------
+
+GEARED_EDS = ROOT / "tests" / "data" / "geared-rpm-drive.eds"  # gear, rpm, polarity; has 0x1019, 0x1006
+_WROTE = re.compile(r"^  wrote    0x(?P<index>[0-9A-F]{4}):(?P<sub>[0-9A-F]{2}) .*? (?P<value>-?\d+|0x[0-9A-F]{8})(?: \(0x[0-9A-F]+\))?$")
+
+
+def _sdo_transfers(proto: list[str], node: int) -> tuple[list[tuple[int, int, int]], dict[tuple[int, int], int]]:
+    """The expedited SDO downloads to ``node`` in order (index, sub, value), and the value each
+    expedited upload answered last, from the capture's frames."""
+    downloads, uploads = [], {}
+    for line in proto:
+        _, cob, data = _frame(line)
+        if len(data) != 8:
+            continue
+        cmd, index, sub = data[0], int.from_bytes(data[1:3], "little"), data[3]
+        size = 4 - (cmd >> 2 & 3)
+        value = int.from_bytes(data[4:4 + size], "little")
+        if cob == 0x600 + node and cmd & 0xE3 == 0x23:  # initiate download, expedited, size given
+            downloads.append((index, sub, value))
+        elif cob == 0x580 + node and cmd & 0xE3 == 0x43:  # initiate upload response, expedited
+            uploads[(index, sub)] = value
+    return downloads, uploads
+
+
+def test_commissioning_a_vendor_drive_over_socketcan_is_captured_and_decoded(vcan0: str, tmp_path: Path) -> None:
+    """canarm control --configure-only over vcan0 against two python-canopen LocalNode drives
+    from a sparse vendor EDS (gear, rpm, polarity): candump's capture decodes with the DBC,
+    carries exactly the writes of the configure-only table, each read back with its value,
+    0x1019 written while 0x1006 is 0, and no SYNC at all (nothing is cyclic before NMT start)."""
+    import yaml
+
+    capture = _capture_path()
+    if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
+        pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
+    scenario = tmp_path / "geared.yaml"
+    scenario.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": list(NODES)}, "drives": {"default": {
+        "eds": str(GEARED_EDS), "heartbeat_consumer_ms": 300, "sdo_timeout_ms": 2000, "sdo_retries": 3,
+        "tpdo": {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
+                 2: {"mapping": [[0x6041, 0, 16], [0x6077, 0, 16]], "transmission": 20}}}}}))
+    values = tmp_path / "drive-values.json"
+    drive = subprocess.Popen([sys.executable, str(ROOT / "tests" / "interop" / "local_drive.py"), vcan0,
+                              str(GEARED_EDS), ",".join(map(str, NODES)), str(values)],
+                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        assert drive.stdout is not None and drive.stdout.readline().strip() == "ready"
+        t0 = time.time()
+        proc = subprocess.run([sys.executable, "-m", "canarm.cli", "control", str(scenario), "--configure-only",
+                               "--interface", "socketcan", "--channel", vcan0], cwd=ROOT, capture_output=True,
+                              text=True, timeout=600)
+        t1 = time.time()
+    finally:
+        drive.terminate()
+        drive.wait(60)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    print(proc.stdout)
+    table: dict[int, dict[tuple[int, int], int]] = {}
+    node = None
+    for line in proc.stdout.splitlines():
+        m = re.match(r"^node (\d+) \(", line)
+        if m:
+            node = int(m.group(1))
+            table[node] = {}
+        w = _WROTE.match(line)
+        if w and node is not None:
+            table[node][(int(w["index"], 16), int(w["sub"], 16))] = int(w["value"], 0)
+    assert set(table) == set(NODES) and all(len(t) > 15 for t in table.values()), table
+    assert "absent: 0x6502, CST is checked by writing 0x6060 = 10 and reading 0x6061" in proc.stdout
+    drive_values = json.loads(values.read_text())
+    for n in NODES:
+        assert drive_values[str(n)]["1019:00"] == 240 and drive_values[str(n)]["6061:00"] == 10
+
+    if capture is None:
+        pytest.skip("CANARM_CANDUMP is not set (scripts/vcan-vm sets it): the wire capture was not checked")
+    _wait_quiet(capture)
+    lines = _frames_between(capture, t0, t1, {vcan0})
+    decoder = _load_decoder()
+    decoded = decoder.decode(lines, DBC)
+    bad = [line for line, name in decoded if name is None]
+    assert lines and not bad, f"{len(bad)} of {len(lines)} captured frames do not decode with {DBC.name}: {bad[:3]}"
+    names = Counter(name for _, name in decoded)
+    assert names["SYNC"] == 0 and all(names[f"SDO_request_node{n}"] > 30 for n in NODES), dict(names)
+    for n in NODES:
+        downloads, uploads = _sdo_transfers(lines, n)
+        final = {}
+        for index, sub, value in downloads:
+            final[(index, sub)] = value
+        # the table's writes are the wire's (0x6060 as a signed byte), and each reads back
+        assert final == {k: v & 0xFF if k == (0x6060, 0) else v & 0xFFFFFFFF for k, v in table[n].items()}, n
+        for key, value in final.items():
+            if key != (0x6060, 0):
+                assert uploads.get(key) == value, (n, hex(key[0]), key[1], uploads.get(key), value)
+        order = [(i, s, v) for i, s, v in downloads if i in (0x1006, 0x1019)]
+        assert order == [(0x1006, 0, 0), (0x1019, 0, 240), (0x1006, 0, 1000)], order
+
+
+# --------------------------------------------------------------------------------------------
+# (e) canarm analyze of the tier's whole candump capture (after the runs above)
 # --------------------------------------------------------------------------------------------
 
 

@@ -14,10 +14,14 @@ enabled; a brake holds it otherwise; position in 0x608F counts per revolution, v
 manual's 1e-6 rad/s) and sends each valid TPDO its transmission type makes due (0x1800..,
 0x1A00..).
 
-    usage: local_drive.py GROUP EDS NODE[,NODE...] OUT_JSON [--cycle] [--boot-after-sync S]
+    usage: local_drive.py CHANNEL EDS NODE[,NODE...] OUT_JSON [--cycle] [--boot-after-sync S]
+
+CHANNEL is a udp_multicast group (an IPv4 address) or a SocketCAN interface (vcan0, can0: the
+vcan tier, tests/test_vcan.py).
 
 ``--boot-after-sync S``: the drive is powered but boots S seconds after the master's first
-SYNC (its boot-up is then the first thing it sends).
+SYNC or heartbeat (canarm's master sends no SYNC before every drive is commissioned; its
+boot-up is then the first thing the drive sends).
 """
 
 from __future__ import annotations
@@ -137,10 +141,12 @@ def main(group: str, eds: str, node_ids: list[int], out_json: str, cycle: bool =
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     network = canopen.Network()
-    network.connect(interface="udp_multicast", channel=group)
+    interface = "udp_multicast" if group[:1].isdigit() else "socketcan"
+    network.connect(interface=interface, channel=group)
     if boot_after_sync_s is not None:  # powered, booting: nothing on the bus until then
         master_up = threading.Event()
         network.subscribe(0x080, lambda *_: master_up.set())
+        network.subscribe(0x77F, lambda *_: master_up.set())  # canarm's heartbeat: no SYNC while one is missing
         print("ready", flush=True)
         master_up.wait(60)
         time.sleep(boot_after_sync_s)

@@ -1,7 +1,9 @@
 """An independent master commissions canarm's drive: python-canopen's RemoteNode and
 BaseNode402, given only the EDS from ``canarm eds``, against ``canarm sim`` over
 udp_multicast.  Run inside ``scripts/in-private-net`` (tests/test_interop.py does); prints
-one JSON object with what it saw.  This is also the README's worked example.
+one JSON object with what it saw.  It writes only what a generic master writes (PDO setup,
+0x6060, the controlword): nothing canarm-specific.  This is also the worked example of
+docs/drive-units.md.
 
     usage: p402_master.py GROUP EDS OUT_DIR
 """
@@ -24,10 +26,7 @@ SYNC_PERIOD_S = 0.005
 def main(group: str, eds: str, out_dir: str) -> dict:
     sim = subprocess.Popen(
         [sys.executable, "-m", "canarm.cli", "sim", "paper", "--interface", "udp_multicast", "--channel", group,
-         "--json", str(Path(out_dir) / "sim.json"), "--idle-timeout", "3", "--no-rt", "--no-cpu", "--quiet",
-         # a generous SYNC watchdog (40 x 0x1006 = 200 ms): python-canopen's SYNC is a timer
-         # thread, and a loaded test machine may hold it up
-         "--set", "drive.sync_timeout_periods=40"],
+         "--json", str(Path(out_dir) / "sim.json"), "--idle-timeout", "3", "--no-rt", "--no-cpu", "--quiet"],
         stdout=subprocess.PIPE, text=True)
     try:
         assert sim.stdout is not None
@@ -56,14 +55,12 @@ def _master(group: str, eds: str) -> dict:
         seen["identity"] = [node.sdo[0x1018][i].raw for i in (1, 2, 3, 4)]
         seen["device_name"] = node.sdo[0x1008].raw
         seen["rated_torque_mNm"] = node.sdo[0x6076].raw
-        # downloads: the SYNC period this master produces, a wider RPDO deadline (its RPDO
-        # timer thread is not locked to SYNC), and TPDO2 at every SYNC (BaseNode402 waits
-        # 0.2 s for a statusword TPDO)
-        node.sdo[0x1006].raw = 0  # 0x1019 changes only while 0x1006 = 0 (CiA 301, CANopenNode)
-        node.sdo[0x1019].raw = 0  # python-canopen's SYNC carries no counter
-        node.sdo[0x1006].raw = round(SYNC_PERIOD_S * 1e6)
-        node.sdo[0x1400][5].raw = 500
+        # nothing canarm-specific: the drive powers up as a CiA 301 device does (0x1006 = 0,
+        # 0x1019 = 0: SYNC without a counter, as python-canopen sends it; no RPDO deadline)
+        seen["power_on"] = {"1006": node.sdo[0x1006].raw, "1019": node.sdo[0x1019].raw,
+                            "1400:05": node.sdo[0x1400][5].raw, "1016:01": node.sdo[0x1016][1].raw}
         node.setup_402_state_machine()  # reads every PDO's configuration over SDO
+        # the only PDO setup: TPDO2 at every SYNC (BaseNode402 waits 0.2 s for a statusword TPDO)
         node.tpdo[2].trans_type = 1
         node.tpdo[2].save()
         seen["tpdo2_transmission"] = node.sdo[0x1801][2].raw
