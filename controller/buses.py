@@ -140,6 +140,15 @@ class MasterGroup:
             m.master_node = node
 
     @property
+    def counted_sync(self) -> bool:
+        return self.masters[0].counted_sync
+
+    @counted_sync.setter
+    def counted_sync(self, on: bool) -> None:
+        for m in self.masters:
+            m.counted_sync = on
+
+    @property
     def heartbeat_period_s(self) -> float:
         return self.masters[0].heartbeat_period_s
 

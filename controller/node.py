@@ -44,6 +44,11 @@ ENABLE_SEQUENCE: dict[PowerState, int] = {
 }
 
 
+
+def _no_counter(counter: int) -> bytes:
+    """A SYNC without a counter: 0 data bytes (0x1019 = 0)."""
+    return b""
+
 class CanMaster:
     """Master for the drives ``nodes`` (joint j is driven by ``nodes[j]``) on ``bus``."""
 
@@ -63,6 +68,7 @@ class CanMaster:
         self.listener = listener
         self.channel_name = channel_name
         self.sync_counter = pf.SYNC_COUNTER_MAX  # so that the first SYNC carries 1
+        self._sync_payload = pf.encode_sync  # or _no_counter: SYNC with 0 data bytes (counted_sync)
         n = len(self.nodes)
         self.position_counts = [0] * n
         self.velocity_raw = [0] * n
@@ -181,10 +187,20 @@ class CanMaster:
         is due; feedback becomes stale."""
         self.sync_counter = pf.next_sync_counter(self.sync_counter)
         self.fresh = [False] * len(self.nodes)
-        self._send("SYNC", Function.SYNC, pf.encode_sync(self.sync_counter), timestamp)
+        self._send("SYNC", Function.SYNC, self._sync_payload(self.sync_counter), timestamp)
         if self.heartbeat_period_s > 0.0 and timestamp >= self._next_heartbeat_s - 1e-9:
             self.heartbeat(timestamp)
         return self.sync_counter
+
+    @property
+    def counted_sync(self) -> bool:
+        """Whether SYNC carries the counter (1 byte; the drives' 0x1019 = 240) or nothing (0 bytes,
+        0x1019 = 0, as python-canopen and Lely send it by default)."""
+        return self._sync_payload is pf.encode_sync
+
+    @counted_sync.setter
+    def counted_sync(self, on: bool) -> None:
+        self._sync_payload = pf.encode_sync if on else _no_counter
 
     def clamp_torque(self, torque_Nm: float, j: int = 0) -> int:
         """Saturate at drive ``j``'s maximum torque and quantize to the wire's per mille."""

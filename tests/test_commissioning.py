@@ -400,7 +400,8 @@ def test_minimal_vendor_eds_commissions_and_names_what_it_skips() -> None:
                  "absent: 0x1006, SYNC monitoring is not configured",
                  "absent: 0x1016, the drive does not watch the master's heartbeat",
                  "absent: 0x1400:05, the RPDO1 deadline (event timer) is not configured",
-                 "absent: 0x1019, the drive takes the master's SYNC as it comes",
+                 "absent: 0x1019, the drive cannot be told what SYNC carries (canarm's has a counter; "
+                 "master.sync_counter: false sends none)",
                  "absent: 0x1018:02, the product code is not checked",
                  "absent: 0x6091, gear 1:1", "absent: 0x60A9, velocity taken in increments/s"):
         assert line in text, line

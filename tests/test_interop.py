@@ -393,3 +393,20 @@ def test_a_device_that_is_not_a_drive_is_refused_in_one_line(tmp_path: Path, cap
     err = capsys.readouterr().err
     assert err == ("canarm: error: drives.default.eds: io-module.eds describes no drive: 0x1000 Device type is "
                    "0x000F0191, device profile 401, not CiA 402\n")
+
+
+def test_sync_without_a_counter_for_drives_that_have_no_0x1019(tmp_path: Path) -> None:
+    """master.sync_counter: false: SYNC has 0 data bytes, the drives' 0x1019 stays 0 (written 0),
+    and the run is the same run (the drive only checks the SYNC's length)."""
+    out = tmp_path / "counterless"
+    out.mkdir()
+    base = build_report(run_lockstep(scn.load("paper", ["timing.duration_s=2", "output.plots=false"])))
+    r = build_report(run_lockstep(scn.load("paper", ["timing.duration_s=2", "output.plots=false",
+                                                     "master.sync_counter=false"]), out_dir=out))
+    assert r["status"] == "completed", r["error"]
+    assert r["parameters"]["final"] == base["parameters"]["final"]
+    syncs = [line for line in (out / "bus.log").read_text().splitlines() if " canarm 080#" in line]
+    assert syncs and all(line.split("#")[1].startswith(" ") for line in syncs)  # no data bytes
+    log = (out / "bus.log").read_text()
+    assert "601#2F19100000000000" in log and "602#2F19100000000000" in log  # 0x1019 = 0 written
+    assert not [e for e in r["events"] if e["kind"] in ("malformed_frame", "emcy_received")]

@@ -276,7 +276,7 @@ def _sync_figures(sync_ns: array, counters: array, period_ns: int) -> dict[str, 
     d = np.diff(t) if t.size > 1 else np.empty(0, dtype=np.int64)
     k = np.maximum(1, np.rint(d / period_ns)).astype(np.int64) if d.size else d
     c = np.frombuffer(counters, dtype=np.int16).astype(np.int64)
-    if c.size > 1:
+    if c.size > 1 and c.max() >= 0:  # all -1: SYNC without a counter (master.sync_counter: false)
         step = (np.diff(c) - 1) % pf.SYNC_COUNTER_MAX
         counter_gaps = int(np.count_nonzero(step))
     else:

@@ -99,6 +99,7 @@ class ControllerLoop:
         self._enable_words = [ControlCommand.ENABLE_OPERATION] * n
         m.master_node = s.master.node_id
         m.heartbeat_period_s = s.master.heartbeat_ms / 1e3
+        m.counted_sync = s.master.sync_counter
         self.bringup = Bringup(m, c.bringup_timeout_s, self._event, commissioners(s),
                                boot_timeout_s=s.master.boot_timeout_s, reset_on_start=s.master.reset_on_start)
         self.supervisor = Supervisor(m, c.heartbeat_timeout_ms / 1e3, c.max_missed_feedback, self._event,

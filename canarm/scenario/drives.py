@@ -142,10 +142,12 @@ def plans(s: Scenario) -> list[DrivePlan]:
         sync_us = cfg.sync_period_us if cfg.sync_period_us is not None else round(1e6 / s.timing.rate_hz)
         if not wanted(0x1006, 0, cfg.sync_period_us is not None, "sync_period_us", "SYNC monitoring"):
             sync_us = None
-        # canarm's master sends SYNC with a counter 1..240: the drive must expect one (0x1019)
-        counter = SYNC_COUNTER_MAX if _has(od, 0x1019) else None
+        # the drive must expect what the master's SYNC carries (0x1019): a counter 1..240, or none
+        counter = (SYNC_COUNTER_MAX if s.master.sync_counter else 0) if _has(od, 0x1019) else None
         if counter is None:
-            skipped.append("absent: 0x1019, the drive takes the master's SYNC as it comes (with a counter)")
+            skipped.append("absent: 0x1019, the drive cannot be told what SYNC carries" +
+                           (" (canarm's has a counter; master.sync_counter: false sends none)"
+                            if s.master.sync_counter else " (canarm's has no counter)"))
         if not _has(od, 0x1029, 1):
             skipped.append("absent: 0x1029, the drive's error behaviour is its own")
         rpdo = _pdos(cfg.rpdo, _default_pdos(DEFAULT_RPDO_MAPS, [1] * 4), deadline, has_deadline)

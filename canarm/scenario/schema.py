@@ -455,6 +455,9 @@ class Master(_Section):
     reset_on_start: Annotated[bool, Meta(
         description="bring-up may send NMT reset communication to a drive that stays silent, or that "
                     "reports operational or stopped")] = True
+    sync_counter: Annotated[bool, Meta(
+        description="SYNC carries a counter 1..240 (0x1019 = 240 written to every drive); false: SYNC without a "
+                    "counter, 0 data bytes (0x1019 = 0), for drives that have no 0x1019")] = True
 
 
 class Scenario(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
