@@ -386,7 +386,7 @@ TPDO1_FRAME: Final = FrameDef(
                comment="position actual value, encoder counts "
                        "(0x608F per motor revolution, 0x6091 gear, 0x607E sign, 0x607C zero)"),
         Signal("velocity", "i32", scale=None, scaled_by="radps_per_raw", unit="rad/s",
-               index=0x606C, raw_unit="0x60A9",
+               index=0x606C, raw_unit="urad/s",
                comment="velocity actual value in the unit of 0x60A9 (canarm's default: 1e-6 rad/s per count)"),
     ),
     length=8,
