@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 import struct
 import subprocess
 import sys
@@ -102,8 +103,9 @@ def test_configure_only_refuses_a_wrong_vendor_in_one_line(tmp_path: Path) -> No
     out = _configure(tmp_path, path, nodes=[3, 5])
     assert out["returncode"] == 2
     assert out["stderr"].count("\n") == 1
-    assert out["stderr"].startswith("canarm: error: node 3: 0x1018:01 Identity: Vendor ID (acme-cst-drive.eds) "
-                                    "is 0x000A0C3E, expected 0x00000CA4")
+    # both nodes are the wrong vendor's and are commissioned side by side: either may answer first
+    assert re.match(r"canarm: error: node [35]: 0x1018:01 Identity: Vendor ID \(acme-cst-drive.eds\) "
+                    r"is 0x000A0C3E, expected 0x00000CA4", out["stderr"]), out["stderr"]
 
 
 @needs_netns
