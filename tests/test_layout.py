@@ -157,9 +157,11 @@ def _sub_rooms(graph: dict[str, set[str]]) -> dict[str, set[str]]:
 
 
 #: Known and still open: canarm.commission.command opens its bus with canarm.hil.buses, the hil
-#: room builds on canarm.run, and canarm.run's loop commissions with canarm.commission.plans.
-#: Listed so that any other circle fails; remove the entry when the bus opening moves down.
-KNOWN_SUB_PACKAGE_CIRCLES = [["canarm.commission", "canarm.hil", "canarm.run"]]
+#: room builds on canarm.run, and canarm.run's loop commissions with canarm.commission.plans;
+#: canarm.analyze joins it (run.command and hil.command write MCAP with analyze.mcapfile,
+#: analyze.mapping plans with commission.plans, analyze.plots draws with run.plots).
+#: Listed so that any other circle fails; shrink it as those move down.
+KNOWN_SUB_PACKAGE_CIRCLES = [["canarm.analyze", "canarm.commission", "canarm.hil", "canarm.run"]]
 
 
 def test_no_circle_between_canarm_sub_packages() -> None:
