@@ -74,7 +74,8 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
     n = run.matcher.n
     wake = np.frombuffer(rec.sync_ns, dtype=np.int64)
     expect = np.frombuffer(rec.expect, dtype=np.int8).astype(bool)
-    per_err = period_errors_ns(wake, run.period_ns)
+    # the SYNC's period: the wake-ups that sent one (none before every drive is commissioned)
+    per_err = period_errors_ns(wake[run.result.syncless_cycles:], run.period_ns)
     rtt = np.frombuffer(run.matcher.rtt_ns, dtype=np.int64)[: wake.size * n].reshape(-1, n) if n else np.empty((0, 0))
     answered = expect & np.all(rtt >= 0, axis=1) if rtt.size else np.zeros(0, dtype=bool)
     rtt_cycle = rtt[answered].max(axis=1) if answered.any() else np.empty(0, dtype=np.int64)
