@@ -22,7 +22,9 @@ def test_drives_that_boot_with_the_run_are_found_by_their_boot_up() -> None:
     assert rep["status"] == "completed"
     assert rep["drives"]["found"] == {str(n): {"how": "boot-up", "t_s": 0.0, "nmt_state": None, "probes": 0,
                                                "reset_s": None, "reboots": 0} for n in (1, 2)}
-    assert rep["timing"]["bringup_cycles"] == 72  # as before: nothing probed, nothing waited for
+    # nothing probed, nothing waited for: 76 SDO transfers of commissioning (the factor group read, 0x1019
+    # written and read back) and 4 cycles of NMT start and enable
+    assert rep["timing"]["bringup_cycles"] == 80
 
 
 def test_a_drive_heard_only_by_its_heartbeat() -> None:
