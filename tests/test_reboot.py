@@ -72,7 +72,7 @@ def test_a_drive_that_resets_during_commissioning_is_commissioned_from_the_start
     assert [k for _, k in mine].count("commissioned") == 1
     assert ("drive_rebooted" in [k for _, k in mine]) and rep["drives"]["found"]["2"]["reboots"] == 1
     done = {e["node"]: e["t_s"] for e in rep["events"] if e["kind"] == "commissioned"}
-    assert done[2] == pytest.approx(0.098) and done[1] == pytest.approx(0.068)  # node 2 from the start again at 0.03 s
+    assert done[2] == pytest.approx(0.106) and done[1] == pytest.approx(0.076)  # node 2 from the start again at 0.03 s
 
 
 def test_a_reset_fault_needs_nodes_in_one_line() -> None:

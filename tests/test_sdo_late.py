@@ -66,7 +66,8 @@ def _counting_server():
         nonlocal count
         count += 1
         r = ps.decode_request(req)
-        return ps.encode_response(ps.UploadResponse(r.index, r.sub, True, 4, struct.pack("<I", count)))
+        # CiA 402 (0x0192) in the low 16 bits, which the master checks; the count above them
+        return ps.encode_response(ps.UploadResponse(r.index, r.sub, True, 4, struct.pack("<I", 0x0192 | count << 16)))
     return answer
 
 
@@ -158,6 +159,6 @@ def test_a_lockstep_run_whose_drives_answer_sdo_late(late_s: float) -> None:
     assert late["status"] == "completed", late["error"]
     assert not [e for e in late["events"] if e["source"] == "controller" and "abort" in e["detail"]]
     for node in ("1", "2"):
-        assert late["drives"]["commissioning_s"][node] == pytest.approx(68 * (late_s + 0.001), rel=0.02)
+        assert late["drives"]["commissioning_s"][node] == pytest.approx(76 * (late_s + 0.001), rel=0.02)
     assert late["parameters"]["final"] == base["parameters"]["final"]
     assert late["tracking"]["rms_error_rad"] == base["tracking"]["rms_error_rad"]
