@@ -58,7 +58,7 @@ nav:
   - Command line: cli.md
   - From rehearsal to real drives:
       - real-drives.md
-      # at merge: - Drive units: drive-units.md            (the defaults branch)
+      - Drive units: drive-units.md
       - CANopen behaviour: canopen-behaviour.md
       - Power-up: power-up.md
   - Real time and HIL:

@@ -12,20 +12,14 @@ from pathlib import Path
 import pytest
 
 from canarm.cli import main
-from protocol.od import build_dictionary
 from tests.test_realtime import IN_PRIVATE_NET, needs_netns
 
 ROOT = Path(__file__).resolve().parent.parent
 INTEROP = Path(__file__).with_name("interop")
 GROUP = "239.74.163.3"
-#: python-canopen's SYNC producer sends no counter, which a drive takes only with 0x1019 = 0
-#: (CiA 301's power-on value; canarm's drive had 240 before its defaults became CiA 301's)
-_COUNTED_SYNC = build_dictionary(1)[0x1019].default != 0
 
 
 @needs_netns
-@pytest.mark.xfail(_COUNTED_SYNC, strict=True, reason="the drive's power-on 0x1019 is not 0: python-canopen's "
-                   "SYNC (no counter) is a malformed SYNC to it, and no stranger writes 0x1019 for it")
 def test_python_canopen_p402_over_sdo_alone_enables_and_reads_the_moving_position(tmp_path: Path) -> None:
     pytest.importorskip("msgpack")
     eds = tmp_path / "canarm-drive.eds"
