@@ -68,7 +68,7 @@ def _realtime(args: argparse.Namespace, s: scn.Scenario, *, with_sim: bool) -> i
 
 def cmd_control(args: argparse.Namespace) -> int:
     if args.configure_only:
-        from .commission.command import configure_only
+        from .hil.command import configure_only
 
         return configure_only(args, _load(args))
     from .hil.command import control

@@ -156,20 +156,13 @@ def _sub_rooms(graph: dict[str, set[str]]) -> dict[str, set[str]]:
     return out
 
 
-#: Known and still open: canarm.commission.command opens its bus with canarm.hil.buses, the hil
-#: room builds on canarm.run, and canarm.run's loop commissions with canarm.commission.plans;
-#: canarm.analyze joins it (run.command and hil.command write MCAP with analyze.mcapfile,
-#: analyze.mapping plans with commission.plans, analyze.plots draws with run.plots).
-#: Listed so that any other circle fails; shrink it as those move down.
-KNOWN_SUB_PACKAGE_CIRCLES = [["canarm.analyze", "canarm.commission", "canarm.hil", "canarm.run"]]
-
-
 def test_no_circle_between_canarm_sub_packages() -> None:
     # e.g. canarm.scenario.loader -> canarm.commission.plans -> canarm.scenario.schema (inside a
     # function) is a circle between the two rooms even though no module imports itself back
     circles = _cycles(_sub_rooms(GRAPH))
-    assert not any("canarm.scenario" in c for c in circles), circles
-    assert circles == KNOWN_SUB_PACKAGE_CIRCLES
+    # canarm.analyze sits below run and hil (they write MCAP with it); --configure-only's body
+    # is hil's (it opens a bus), not commission's, whose plans run's loop uses
+    assert circles == [], circles
 
 
 def test_the_sub_package_graph_sees_a_circle_through_a_function() -> None:

@@ -130,7 +130,7 @@ class Mapping:
         if self.scenario is None:
             return None
         if self._plans is None:
-            from ..commission.plans import plans
+            from ..scenario.drives import plans
 
             self._plans = {p.node: p for p in plans(self.scenario)}
         return self._plans.get(node)

@@ -1,6 +1,6 @@
 """The analysis PNGs: SYNC jitter histogram, TPDO latency per node, and a timeline of bus load
 with NMT states and EMCY marks.  matplotlib's Agg canvas without pyplot and the PNG writer of
-the run plots (`canarm.run.plots.png_bytes`), as every canarm plot."""
+the run plots (`canarm.png.png_bytes`), as every canarm plot."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from ..run.plots import png_bytes
+from ..png import png_bytes
 from .engine import LOAD_BIN_S, Analysis
 
 __all__ = ["write_plots", "PLOT_FILES"]

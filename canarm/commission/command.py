@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from ..usage import UsageError
 
@@ -45,24 +44,3 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
     p.set_defaults(func=cmd_eds)
 
-
-def configure_only(args: argparse.Namespace, s: Any) -> int:
-    """``canarm control --configure-only``: commission every drive and read it back, without
-    NMT start or power; print what was found and written.  A drive that cannot be commissioned
-    is one line and exit status 2."""
-    from controller.commissioning import CommissioningError
-
-    from .plans import configure_only as run, table
-    from ..hil.buses import check_interface, open_bus
-
-    check_interface(s.bus.interface, s.bus.channel)
-    bus = open_bus(s.bus)
-    try:
-        done = run(s, bus)
-    except CommissioningError as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        bus.shutdown()
-    print(table(done))
-    print(f"{len(done)} drive(s) commissioned and read back; no NMT start, power stages untouched")
-    return 0

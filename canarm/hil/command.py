@@ -205,3 +205,25 @@ def check_host(args: argparse.Namespace, s: Scenario) -> int:
     print("\n".join(check_lines(r)))
     print(f"outputs: {out}/ (check-host.json)")
     return EXIT_OK if r["verdict"]["fit"] else EXIT_RUN_FAILED
+
+
+def configure_only(args: argparse.Namespace, s: Scenario) -> int:
+    """``canarm control --configure-only``: commission every drive and read it back, without
+    NMT start or power; print what was found and written.  A drive that cannot be commissioned
+    is one line and exit status 2."""
+    from controller.commissioning import CommissioningError
+
+    from ..commission.plans import configure_only as run, table
+    from .buses import open_bus
+
+    check_interface(s.bus.interface, s.bus.channel)
+    bus = open_bus(s.bus)
+    try:
+        done = run(s, bus)
+    except CommissioningError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        bus.shutdown()
+    print(table(done))
+    print(f"{len(done)} drive(s) commissioned and read back; no NMT start, power stages untouched")
+    return 0
