@@ -208,3 +208,14 @@ def test_table_module_rewrites_a_stale_table(tmp_path: Path) -> None:
     assert table_main([str(readme)]) == 0
     assert readme.read_text() == f"# x\n\n{BEGIN}\n{markdown_table()}\n{END}\n\nmore\n"
     assert table_main([str(readme), "--check"]) == 0
+
+
+def test_a_set_override_of_one_drives_key_keeps_the_files_other_keys_of_that_group() -> None:
+    # --set drives.default.KEY=VALUE replaced the file's whole drives: section, so a vendor EDS and
+    # its expected identity were silently dropped and a mapping was checked against canarm's own EDS
+    data = {"drives": {"default": {"expect": {"vendor_id": 0xA0C3E}, "heartbeat_consumer_ms": 300},
+                       "2": {"sdo_timeout_ms": 900}}}
+    s = scn.load(data, ["drives.default.heartbeat_consumer_ms=100", "drives.2.sdo_retries=3"])
+    assert s.drives["default"].expect.vendor_id == 0xA0C3E
+    assert s.drives["default"].heartbeat_consumer_ms == 100
+    assert s.drives["2"].sdo_timeout_ms == 900 and s.drives["2"].sdo_retries == 3

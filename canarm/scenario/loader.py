@@ -138,6 +138,10 @@ def _merge(base: dict, over: Mapping, t: mi.StructType, prefix: str) -> None:
             if base.get(k) is None:  # an optional section whose default is null
                 base[k] = {}
             _merge(base[k], v, sub, key + ".")
+        elif isinstance(v, dict) and isinstance(base.get(k), dict):
+            # a mapping of sections (drives: per group): an override merges into the group, as it
+            # does into a section, instead of replacing every group the file gave
+            base[k] = _merged(base[k], v)
         else:
             base[k] = v
 
