@@ -478,12 +478,13 @@ class Scenario(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
                             ...], Meta(
         extra={"form": "a list of faults ({kind, ...})"},
         description="fault injection: a list of `{kind, frames, nodes, from, probability, t_start_s, t_end_s, count, "
-                    "delay_s, bits}` (see Drive safety)")] = ()
+                    "delay_s, bits}` (see the docs: Safety and faults)")] = ()
     output: Output = Output()
     drives: Annotated[dict[str, DriveSetup], Meta(
         extra={"form": "a mapping of 'default' and node ids to drive settings", "defaults_entry": "default"},
         description="per node (`default`: every node), what the master checks and writes before NMT start: "
-                    "`eds`, `expect`, `rpdo`, `tpdo`, heartbeats, deadlines, `sdo` (see Commissioning)")] = \
+                    "`eds`, `expect`, `rpdo`, `tpdo`, heartbeats, deadlines, `sdo` "
+                    "(see the docs: From rehearsal to real drives, Commissioning)")] = \
         field(default_factory=dict)
     master: Master = Master()
 
