@@ -333,6 +333,27 @@ def test_sdo_emcy_nmt_and_missing_frames_are_decoded(tmp_path: Path) -> None:
     assert r["sdo"]["aborts"] == 1
 
 
+def test_a_remap_mid_capture_reads_each_frame_by_the_mapping_in_force_when_it_came(tmp_path: Path) -> None:
+    # TPDO2 of node 3 flows with the default 7-byte mapping, then the drive is commissioned again
+    # with statusword + torque actual (4 bytes): all in one chunk, each frame by its own mapping
+    L = [_hb(0.0, 3, NmtState.OPERATIONAL)]
+    for k in range(20):
+        L += [_line(0.01 + k * 0.002, 0x080, b""), _line(0.0101 + k * 0.002, 0x283, bytes(7))]
+    t = 0.1
+    for sub, value, size in ((0, 0, 1), (1, 0x60410010, 4), (2, 0x60770010, 4), (0, 2, 1)):
+        L.append(_line(t, 0x603, sdo.encode_request(sdo.InitiateDownload(0x1A01, sub, True, size,
+                                                                          value.to_bytes(size, "little")))))
+        L.append(_line(t + 0.0002, 0x583, sdo.encode_response(sdo.DownloadResponse(0x1A01, sub))))
+        t += 0.001
+    for k in range(20):
+        L += [_line(0.2 + k * 0.002, 0x080, b""), _line(0.2001 + k * 0.002, 0x283, bytes(4))]
+    path = tmp_path / "remap.log"
+    path.write_text("".join(L))
+    (b,) = _analyze(path, tmp_path / "a")["buses"]
+    assert b["length_mismatches"] == {} and b["unmapped_pdo_ids"] == {}
+    assert b["frames"]["TPDO2"] == 40
+
+
 def test_several_interfaces_are_several_buses(tmp_path: Path) -> None:
     L = []
     for k in range(50):

@@ -185,12 +185,14 @@ class Analysis:
             b.pdo_node[cob] = p.node
             b.tpdo1[cob] = p.name == "TPDO1"
 
-    def _feed_bus(self, b: BusState, c: Chunk) -> None:
-        n = c.t.size
-        b.frames += n
-        if b.t_first is None:
-            b.t_first = float(c.t[0])
-        b.t_last = float(c.t[-1])
+    def _feed_bus(self, b: BusState, c: Chunk | None) -> None:
+        while c is not None:
+            c = self._feed_part(b, c)
+
+    def _feed_part(self, b: BusState, c: Chunk) -> Chunk | None:
+        """Measure ``c`` up to the first SDO frame that changes the mapping (a commissioning, or
+        a drive commissioned again mid-capture) and return the frames after it, which are read
+        by the new mapping; None when the whole of ``c`` was measured."""
         err = (c.flags & ERROR) != 0
         ext = (c.flags & EXTENDED) != 0
         std = ~err & ~ext & (c.cob <= 0x7FF)
@@ -202,16 +204,32 @@ class Analysis:
             | ((base_kind == K["SDO"]) & (cob11 < SDO_RX_BASE))
         for nd in np.unique(node_of[is_node]):
             self.node(b, int(nd))
-        # SDO first: a commissioning in this chunk changes the mapping the PDOs are read by
-        sdo = np.nonzero(base_kind == K["SDO"])[0]
-        for j in sdo:
+        self._tables(b)  # the mapping in force before this part's SDO transfers
+        version = self.mapping.version
+        n = c.t.size
+        for j in np.nonzero(base_kind == K["SDO"])[0]:
             cob, t = int(cob11[j]), float(c.t[j])
             payload = bytes(c.data[j, :min(int(c.dlc[j]), 8)])
             if cob >= SDO_RX_BASE:
                 self.sdo.request(t, b.index, cob - SDO_RX_BASE, payload)
             else:
                 self.sdo.response(t, b.index, cob - SDO_TX_BASE, payload)
-        self._tables(b)
+            if self.mapping.version != version and j + 1 < n:
+                cut = int(j) + 1
+                head = Chunk(*(a[:cut] for a in c))
+                self._measure(b, head, err[:cut], ext[:cut], std[:cut], cob11[:cut])
+                return Chunk(*(a[cut:] for a in c))
+        self._measure(b, c, err, ext, std, cob11)
+        return None
+
+    def _measure(self, b: BusState, c: Chunk, err: np.ndarray, ext: np.ndarray, std: np.ndarray,
+                 cob11: np.ndarray) -> None:
+        """Every figure of ``c``'s frames, by the bus's id tables as they stand."""
+        n = c.t.size
+        b.frames += n
+        if b.t_first is None:
+            b.t_first = float(c.t[0])
+        b.t_last = float(c.t[-1])
         kind = np.where(err, K["ERROR"], np.where(std, b.kinds[cob11], K["UNKNOWN"]))
         b.counts += np.bincount(kind, minlength=len(KINDS))
         # bits on the wire (error frames are the controller's report, not a frame: left out)
