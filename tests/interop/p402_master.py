@@ -14,6 +14,7 @@ import json
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import canopen
@@ -23,7 +24,9 @@ NODE = 1
 SYNC_PERIOD_S = 0.005
 
 
-def main(group: str, eds: str, out_dir: str) -> dict:
+def main(group: str, eds: str, out_dir: str, master: Callable[[str, str], dict] | None = None) -> dict:
+    """Start ``canarm sim`` on ``group``, run ``master`` (this file's BaseNode402 session by
+    default) against it with ``eds``, stop the sim; ``master``'s findings."""
     sim = subprocess.Popen(
         [sys.executable, "-m", "canarm.cli", "sim", "paper", "--interface", "udp_multicast", "--channel", group,
          "--json", str(Path(out_dir) / "sim.json"), "--idle-timeout", "3", "--no-rt", "--no-cpu", "--quiet"],
@@ -32,7 +35,7 @@ def main(group: str, eds: str, out_dir: str) -> dict:
         assert sim.stdout is not None
         ready = sim.stdout.readline()
         assert ready.startswith("canarm sim: ready"), ready
-        return _master(group, eds)
+        return (master or _master)(group, eds)
     finally:
         sim.terminate()
         sim.wait(10)

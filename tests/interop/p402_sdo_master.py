@@ -15,7 +15,6 @@ object of the drive's configuration.  Run inside ``scripts/in-private-net``
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,23 +22,15 @@ from pathlib import Path
 import canopen
 from canopen.profiles.p402 import BaseNode402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import p402_master  # noqa: E402
+
 NODE = 1
 SYNC_PERIOD_S = 0.01
 
 
 def main(group: str, eds: str, out_dir: str) -> dict:
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "canarm.cli", "sim", "paper", "--interface", "udp_multicast", "--channel", group,
-         "--json", str(Path(out_dir) / "sim.json"), "--idle-timeout", "3", "--no-rt", "--no-cpu", "--quiet"],
-        stdout=subprocess.PIPE, text=True)
-    try:
-        assert sim.stdout is not None
-        ready = sim.stdout.readline()
-        assert ready.startswith("canarm sim: ready"), ready
-        return _master(group, eds)
-    finally:
-        sim.terminate()
-        sim.wait(10)
+    return p402_master.main(group, eds, out_dir, master=_master)  # the same canarm sim around it
 
 
 def _master(group: str, eds: str) -> dict:
