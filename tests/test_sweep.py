@@ -397,6 +397,40 @@ def test_a_stop_request_ends_the_sweep_and_a_rerun_completes_it(reference: tuple
     assert _without_timing(out / "results.csv") == _without_timing(results)
 
 
+def test_nothing_is_submitted_once_a_row_of_the_same_batch_has_set_stop(monkeypatch: pytest.MonkeyPatch) -> None:
+    # On a busy host several points finish between two waits; a row that sets stop must end the
+    # submissions for the rest of that batch too (they went on, so up to 8 of 8 points ran)
+    import concurrent.futures as cf
+
+    submitted: list[int] = []
+
+    class Immediate:  # every point done at once: the whole window completes in one batch
+        def __init__(self, **_kw: object) -> None:
+            pass
+
+        def __enter__(self) -> "Immediate":
+            return self
+
+        def __exit__(self, *_exc: object) -> None:
+            return None
+
+        def submit(self, fn: object, task: int) -> cf.Future:
+            submitted.append(task)
+            f: cf.Future = cf.Future()
+            f.set_result({"point": task})
+            return f
+
+    monkeypatch.setattr(engines.cf, "ProcessPoolExecutor", Immediate)
+    monkeypatch.setattr(engines, "_process_context", lambda: None)
+    stop, rows = StopFlag(), []
+    for row in engines.run_processes(list(range(8)), workers=2, stop=stop):
+        rows.append(row["point"])
+        if len(rows) == 2:
+            stop.request("test")
+    assert submitted == [0, 1, 2, 3, 4, 5]  # the window of 4, then one for each row before the stop
+    assert sorted(rows) == submitted  # what the pool held finished as rows: 2 + 2 x workers at most
+
+
 def test_ctrl_c_to_the_process_group_stops_a_pool_sweep(reference: tuple[Path, Path], tmp_path: Path) -> None:
     """As a terminal's Ctrl-C does: SIGINT to the sweep and its worker processes at once."""
     study_path, results = reference

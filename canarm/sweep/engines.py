@@ -120,8 +120,9 @@ def run_processes(tasks: Sequence[Task], workers: int, stop: StopFlag | None = N
                 for f in done:
                     if f.cancelled():
                         continue
-                    for t in itertools.islice(todo, 1):
-                        pending.add(pool.submit(_run_in_worker, t))
+                    if not stop:  # a row yielded earlier in this batch may have set it
+                        for t in itertools.islice(todo, 1):
+                            pending.add(pool.submit(_run_in_worker, t))
                     yield f.result()
         finally:
             for f in pending:
