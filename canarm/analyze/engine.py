@@ -43,6 +43,13 @@ _BITS_FD_EXT: Final = np.array([frame_bits(min(x for x in _FD_LEN if x >= n), fd
                         dtype=np.int64)
 
 
+def _groups(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct keys (sorted), the index of each one's first and last occurrence, its count."""
+    uk, first_idx, cnt = np.unique(key, return_index=True, return_counts=True)
+    _, last_rev = np.unique(key[::-1], return_index=True)
+    return uk, first_idx, key.size - 1 - last_rev, cnt
+
+
 def _ns(seconds: np.ndarray) -> np.ndarray:
     return np.rint(seconds * 1e9).astype(np.int64)
 
@@ -397,10 +404,7 @@ class Analysis:
         # TPDOs: first and last per (cycle, node)
         if tx.any():
             tci, tn, tl = ci[tx], node[tx], lat[tx]
-            key = tci * 128 + tn
-            uk, first_idx = np.unique(key, return_index=True)
-            _, last_rev = np.unique(key[::-1], return_index=True)
-            last_idx = key.size - 1 - last_rev
+            uk, first_idx, last_idx, _ = _groups(tci * 128 + tn)
             un = uk % 128
             for nd in np.unique(un):
                 s = self.node(b, int(nd))
@@ -443,10 +447,7 @@ class Analysis:
         rx = ~tx
         if rx.any():
             rci, rn, rt = ci[rx], node[rx], pt[rx]
-            key = rci * 128 + rn
-            uk, cnt = np.unique(key, return_counts=True)
-            _, last_rev = np.unique(key[::-1], return_index=True)
-            last_idx = key.size - 1 - last_rev
+            uk, _, last_idx, cnt = _groups(rci * 128 + rn)
             un = uk % 128
             uc = uk // 128
             slack = end_t[uc] - rt[last_idx]
