@@ -1,8 +1,11 @@
-"""The layout holds: no import circle among our modules, and no lower room importing a higher one.
+"""The layout holds: no import circle among our modules, no lower room importing a higher one,
+and no module longer than ~600 lines unless its docstring says why.
 
 Rooms, bottom up: protocol and dynamics import nothing of ours; controller and firmware_sim
-import protocol and dynamics only (never each other); canarm imports all.  Imports inside
-functions count (they run); imports under ``if TYPE_CHECKING:`` do not (they never run).
+import protocol and dynamics only (never each other); canarm imports all.  Every ``.py`` of
+every package is a module of the graph, a package's ``__init__`` included.  Imports inside
+functions count (they run), and so do imports under ``if TYPE_CHECKING:``: a type a module
+names is a dependency a reader follows, and a circle through it is a circle.
 """
 
 from __future__ import annotations
@@ -13,13 +16,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-ROOMS = ("protocol", "dynamics", "controller", "firmware_sim", "canarm")
+ROOMS = ("protocol", "dynamics", "controller", "firmware_sim", "canarm", "scenarios")
 ALLOWED = {
     "protocol": set(),
     "dynamics": set(),
     "controller": {"protocol", "dynamics"},
     "firmware_sim": {"protocol", "dynamics"},
     "canarm": {"protocol", "dynamics", "controller", "firmware_sim"},
+    "scenarios": set(),  # the packaged scenario files: data
 }
 
 
@@ -30,21 +34,10 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
-        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
-
-
-def _imports(path: Path, module: str) -> set[str]:
-    """Every module of ours that ``module`` imports, wherever in the file (not TYPE_CHECKING)."""
-    is_pkg = path.name == "__init__.py"
+def _imports(source: str, module: str, is_pkg: bool) -> set[str]:
+    """Every module of ours that ``module`` imports, wherever in the file (TYPE_CHECKING too)."""
     out: set[str] = set()
-
-    def visit(node: ast.AST) -> None:
-        if isinstance(node, ast.If) and _is_type_checking(node.test):
-            for child in node.orelse:
-                visit(child)
-            return
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -54,12 +47,8 @@ def _imports(path: Path, module: str) -> set[str]:
                 prefix = ".".join(base + ([node.module] if node.module else []))
             else:
                 prefix = node.module or ""
-            out.add(prefix)
-            out.update(f"{prefix}.{a.name}" for a in node.names)  # `from pkg import module`
-        for child in ast.iter_child_nodes(node):
-            visit(child)
-
-    visit(ast.parse(path.read_text(), str(path)))
+            # `from pkg import name`: the module pkg.name if there is one, else pkg (see _graph)
+            out.update(f"{prefix}.{a.name}" for a in node.names)
     return {m for m in out if m.split(".")[0] in ROOMS}
 
 
@@ -68,7 +57,7 @@ def _graph() -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {}
     for mod, path in files.items():
         deps = set()
-        for imp in _imports(path, mod):
+        for imp in _imports(path.read_text(), mod, path.name == "__init__.py"):
             # the longest prefix that is one of our modules (`from pkg import name` names a module or not)
             parts = imp.split(".")
             while parts and ".".join(parts) not in files:
@@ -135,6 +124,22 @@ def test_no_import_circles() -> None:
     assert _cycles(GRAPH) == []
 
 
+def test_imports_inside_functions_and_under_type_checking_count() -> None:
+    # main's circle before: canarm.plan named Scenario under TYPE_CHECKING, the package's
+    # __init__ names its loader there, and the loader imported canarm.plan inside a function
+    plan = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .scenario import Scenario\n"
+    init = "if TYPE_CHECKING:\n    from .loader import load\n"
+    loader = "def check(s):\n    from ..plan import capacity_violation\n"
+    graph = {"canarm.plan": _imports(plan, "canarm.plan", False),
+             "canarm.scenario": _imports(init, "canarm.scenario", True),
+             "canarm.scenario.loader": _imports(loader, "canarm.scenario.loader", False)}
+    assert graph == {"canarm.plan": {"canarm.scenario.Scenario"},
+                     "canarm.scenario": {"canarm.scenario.loader.load"},
+                     "canarm.scenario.loader": {"canarm.plan.capacity_violation"}}
+    graph = {m: {d.rsplit(".", 1)[0] for d in deps} for m, deps in graph.items()}
+    assert _cycles(graph) == [["canarm.plan", "canarm.scenario", "canarm.scenario.loader"]]
+
+
 def test_the_cycle_finder_finds_a_cycle() -> None:
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
@@ -170,3 +175,38 @@ def test_the_sub_package_graph_sees_a_circle_through_a_function() -> None:
              "canarm.scenario.schema": set()}
     assert _cycles(_sub_rooms(graph)) == [["canarm.commission", "canarm.scenario"]]
     assert _cycles(graph) == []  # what the module graph alone missed
+
+
+#: A module may be longer than this if its docstring says why (a line with "lines" in it).
+MAX_LINES = 600
+
+
+def _long_modules() -> list[str]:
+    out = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[0].startswith(".") or rel.parts[0] in ("build", "site") or "node_modules" in rel.parts:
+            continue
+        text = path.read_text()
+        n = text.count("\n")
+        doc = ast.get_docstring(ast.parse(text)) or ""
+        if n > MAX_LINES and not _says_why(doc):
+            out.append(f"{rel}: {n} lines")
+    return out
+
+
+def _says_why(doc: str) -> bool:
+    """The docstring has a sentence about its length: 'N lines' or 'longer than'."""
+    import re
+
+    return bool(re.search(r"\b\d[\d ,]* lines\b|longer than", doc))
+
+
+def test_no_module_is_long_without_saying_why() -> None:
+    long = _long_modules()
+    assert not long, f"over {MAX_LINES} lines with no reason in the docstring: " + "; ".join(long)
+
+
+def test_the_length_check_reads_the_docstring() -> None:
+    assert _says_why("The cycle table.\n\nOne module on purpose (about 880 lines): it is the wire table.")
+    assert not _says_why("The cycle table.")

@@ -8,7 +8,8 @@ import pytest
 
 from canarm import scenario
 from canarm.cli import main
-from canarm.plan import bus_loads, capacity_violation, format_plan, split, topologies
+from canarm.plan import format_plan, split, topologies
+from canarm.scenario.capacity import bus_loads, capacity_violation
 from protocol.busload import frame_bits
 
 def _six():

@@ -18,7 +18,7 @@ from .report import markdown, summary_lines, write_timing_csv
 from .report import write_plots as write_timing_plots
 from .scheduler import RealtimeSettings, default_cpus
 from ..run.report import summary_table, write_json
-from ..plan import bus_loads
+from ..scenario.capacity import bus_loads
 from ..run.setup import build
 from ..scenario import Scenario
 from ..usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir

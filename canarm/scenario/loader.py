@@ -380,7 +380,7 @@ def _cross_checks(s: Scenario, data: dict) -> None:
     from protocol.busload import load_for_cycle
 
     if b.buses:
-        from ..plan import capacity_violation
+        from .capacity import capacity_violation
 
         problem = capacity_violation(s)
         if problem is not None:
