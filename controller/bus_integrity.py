@@ -20,8 +20,10 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Mapping, Sequence
 
-from protocol import frames as pf
 from protocol.frames import Function
+from protocol.nmt import decode_nmt
+from protocol.pdo_default import decode_rpdo1
+from protocol.sync import decode_sync
 
 FOREIGN_POLICIES = ("quick_stop", "record")
 EMCY_POLICIES = ("record", "quick_stop")
@@ -69,11 +71,11 @@ class ForeignFrameWatch:
 
     def _decode(self, cid: int, data: bytes) -> None:
         if cid == Function.SYNC:
-            pf.decode_sync(data)
+            decode_sync(data)
         elif cid == Function.NMT:
-            pf.decode_nmt(data)
+            decode_nmt(data)
         else:
-            pf.decode_rpdo1(self._rpdo1_nodes[cid], data)
+            decode_rpdo1(self._rpdo1_nodes[cid], data)
 
     def _match(self, key: tuple[int, bytes]) -> bool:
         q = self._sent

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections import Counter
 from typing import Sequence
 
-from protocol import frames as pf
+from protocol.nmt import NmtCommand
 
 from .adaptive import JointState
 from .node import CanMaster
@@ -192,7 +192,7 @@ class MasterGroup:
             raws.extend(m.write(torques_Nm[off:off + n], controlwords[off:off + n], timestamp))
         return raws
 
-    def send_nmt(self, command: pf.NmtCommand, timestamp: float, node: int = 0) -> None:
+    def send_nmt(self, command: NmtCommand, timestamp: float, node: int = 0) -> None:
         for m in self.masters:
             if node == 0 or node in m.nodes:
                 m.send_nmt(command, timestamp, node)

@@ -21,15 +21,18 @@ from typing import Sequence
 
 import can
 
-from protocol import frames as pf
 from protocol.cia402 import MODE_CST, ControlCommand, PowerState, state_from_statusword
+from protocol.emcy import Emcy, decode_emcy
 from protocol.errors import FrameLengthError, ProtocolError
-from protocol.frames import Function
+from protocol.frames import Function, cob_id
+from protocol.heartbeat import decode_heartbeat
 from protocol.message import Frame
+from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
 from protocol.od import DEFAULT_RPDO_MAPS, DEFAULT_TPDO_MAPS, build_dictionary, map_entry
 from protocol.pdo import PdoCodec, compile_pdo
 from protocol.scaling import DriveScaling
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
+from protocol.sync import SYNC_COUNTER_MAX, encode_sync, next_sync_counter
 
 from .adaptive import JointState
 from .bus_integrity import ForeignFrameWatch
@@ -67,8 +70,8 @@ class CanMaster:
         self.max_torque_Nm = max_torque_Nm
         self.listener = listener
         self.channel_name = channel_name
-        self.sync_counter = pf.SYNC_COUNTER_MAX  # so that the first SYNC carries 1
-        self._sync_payload = pf.encode_sync  # or _no_counter: SYNC with 0 data bytes (counted_sync)
+        self.sync_counter = SYNC_COUNTER_MAX  # so that the first SYNC carries 1
+        self._sync_payload = encode_sync  # or _no_counter: SYNC with 0 data bytes (counted_sync)
         n = len(self.nodes)
         self.position_counts = [0] * n
         self.velocity_raw = [0] * n
@@ -80,10 +83,10 @@ class CanMaster:
         self.last_controlwords = [0] * n
         self.now_s = 0.0  # the runner's clock, for heartbeat and EMCY receipt times
         self.heartbeat_s: list[float | None] = [None] * n  # last heartbeat (or boot-up) received
-        self.nmt_states: list[pf.NmtState | None] = [None] * n
+        self.nmt_states: list[NmtState | None] = [None] * n
         self.booted = [False] * n
         self.bootups: list[tuple[float, int]] = []  # (receipt time, joint) of each boot-up, unread
-        self.emcy: list[tuple[float, int, pf.Emcy]] = []  # (receipt time, joint, frame), unread
+        self.emcy: list[tuple[float, int, Emcy]] = []  # (receipt time, joint, frame), unread
         self.sdo_inbox: list[list[bytes]] = [[] for _ in range(n)]  # SDO responses, unread
         self.sdo_listening = [False] * n  # a commissioning of drive j waits for its answers
         self.error_frames = 0
@@ -96,8 +99,8 @@ class CanMaster:
         self.master_node = 127
         self.heartbeat_period_s = 0.0  # the master's own heartbeat; 0: none
         self._next_heartbeat_s = 0.0
-        self._joint_of_heartbeat = {pf.cob_id(Function.HEARTBEAT, node): j for j, node in enumerate(self.nodes)}
-        self._joint_of_emcy = {pf.cob_id(Function.SYNC, node): j for j, node in enumerate(self.nodes)}
+        self._joint_of_heartbeat = {cob_id(Function.HEARTBEAT, node): j for j, node in enumerate(self.nodes)}
+        self._joint_of_emcy = {cob_id(Function.SYNC, node): j for j, node in enumerate(self.nodes)}
         self._joint_of_sdo = {SDO_TX_BASE + node: j for j, node in enumerate(self.nodes)}
         self.scalings = [scaling] * n
         self.max_torques_Nm = [max_torque_Nm] * n
@@ -113,7 +116,7 @@ class CanMaster:
         self._rescale()
         # Frames with this master's own ids that it did not send (the runner sets the policy,
         # and loopback on an interface that echoes a sender's frames back to it).
-        rpdo1_ids = [pf.cob_id(Function.RPDO1, node) for node in self.nodes]
+        rpdo1_ids = [cob_id(Function.RPDO1, node) for node in self.nodes]
         self.foreign = ForeignFrameWatch(dict(zip(rpdo1_ids, self.nodes)), loopback=False)
 
     # ------------------------------------------------------------------ what commissioning found
@@ -185,7 +188,7 @@ class CanMaster:
     def send_sync(self, timestamp: float) -> int:
         """Start a cycle: SYNC with the next counter (1…240), and the master's heartbeat when it
         is due; feedback becomes stale."""
-        self.sync_counter = pf.next_sync_counter(self.sync_counter)
+        self.sync_counter = next_sync_counter(self.sync_counter)
         self.fresh = [False] * len(self.nodes)
         self._send("SYNC", Function.SYNC, self._sync_payload(self.sync_counter), timestamp)
         if self.heartbeat_period_s > 0.0 and timestamp >= self._next_heartbeat_s - 1e-9:
@@ -196,11 +199,11 @@ class CanMaster:
     def counted_sync(self) -> bool:
         """Whether SYNC carries the counter (1 byte; the drives' 0x1019 = 240) or nothing (0 bytes,
         0x1019 = 0, as python-canopen and Lely send it by default)."""
-        return self._sync_payload is pf.encode_sync
+        return self._sync_payload is encode_sync
 
     @counted_sync.setter
     def counted_sync(self, on: bool) -> None:
-        self._sync_payload = pf.encode_sync if on else _no_counter
+        self._sync_payload = encode_sync if on else _no_counter
 
     def clamp_torque(self, torque_Nm: float, j: int = 0) -> int:
         """Saturate at drive ``j``'s maximum torque and quantize to the wire's per mille."""
@@ -241,12 +244,12 @@ class CanMaster:
         with the SYNC that is due; a runner may also call it between SYNCs)."""
         period = self.heartbeat_period_s
         if period > 0.0 and timestamp >= self._next_heartbeat_s - 1e-9:
-            self._send("HEARTBEAT", 0x700 + self.master_node, bytes([pf.NmtState.OPERATIONAL]), timestamp)
+            self._send("HEARTBEAT", 0x700 + self.master_node, bytes([NmtState.OPERATIONAL]), timestamp)
             self._next_heartbeat_s = timestamp + period
 
-    def send_nmt(self, command: pf.NmtCommand, timestamp: float, node: int = 0) -> None:
+    def send_nmt(self, command: NmtCommand, timestamp: float, node: int = 0) -> None:
         """NMT node control (node 0: every node)."""
-        self._send("NMT", Function.NMT, pf.encode_nmt(pf.Nmt(command, node)), timestamp)
+        self._send("NMT", Function.NMT, encode_nmt(Nmt(command, node)), timestamp)
 
     # ------------------------------------------------------------------ receiving
     def handle(self, msg: can.Message) -> None:
@@ -288,16 +291,16 @@ class CanMaster:
                 kind = "SDO"
             elif cid in self._joint_of_heartbeat:
                 j = self._joint_of_heartbeat[cid]
-                hb = pf.decode_heartbeat(self.nodes[j], msg.data)
+                hb = decode_heartbeat(self.nodes[j], msg.data)
                 self.heartbeat_s[j] = self.now_s
                 self.nmt_states[j] = hb.state
-                if hb.state is pf.NmtState.BOOTUP:
+                if hb.state is NmtState.BOOTUP:
                     self.booted[j] = True
                     self.bootups.append((self.now_s, j))
                 kind = "HEARTBEAT"
             elif cid in self._joint_of_emcy:
                 j = self._joint_of_emcy[cid]
-                self.emcy.append((self.now_s, j, pf.decode_emcy(self.nodes[j], msg.data)))
+                self.emcy.append((self.now_s, j, decode_emcy(self.nodes[j], msg.data)))
                 kind = "EMCY"
             elif cid in self.foreign.own_ids:
                 if not self.foreign.received(cid, msg.data):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocol.cia402 import MODE_CST, PowerState
-from protocol.frames import NmtState
+from protocol.nmt import NmtState
 from protocol.od import SUPPORTED_MODES, DriveDefaults, build_dictionary
 from protocol.scaling import DriveScaling
 

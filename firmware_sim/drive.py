@@ -49,13 +49,16 @@ from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
-from protocol import frames as pf
 from protocol.cia402 import MODE_CST, SW_DRIVE_FOLLOWS_COMMAND, SW_INTERNAL_LIMIT_ACTIVE, ErrorCode, PowerState
+from protocol.emcy import Emcy, encode_emcy
 from protocol.errors import FrameLengthError, ProtocolError
-from protocol.frames import Function, NmtCommand, NmtState
+from protocol.frames import Function, cob_id
+from protocol.heartbeat import Heartbeat, encode_heartbeat
+from protocol.nmt import Nmt, NmtCommand, NmtState, decode_nmt
 from protocol.od import DriveDefaults
 from protocol.scaling import DriveScaling
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
+from protocol.sync import decode_sync
 
 from .axis import (ABORT_DISABLE_VOLTAGE, ABORT_FAULT, ABORT_QUICK_STOP, ER_COMMUNICATION, ER_GENERIC, ER_PROFILE,
                    ERROR_BEHAVIOUR, POWERED, Drive, DriveConfig)
@@ -292,7 +295,7 @@ class DriveSimulator:
         # EMCY only in pre-operational and operational (CANopenNode CO_EM_process), not in
         # STOPPED, and not with the producer disabled (0x1014 bit 31)
         if self.send is not None and cob is not None and d.nmt in _EMCY_STATES:
-            self.send(cob, pf.encode_emcy(pf.Emcy(d.node, code, register, bytes(5))), t_s)
+            self.send(cob, encode_emcy(Emcy(d.node, code, register, bytes(5))), t_s)
 
     def _fault_reset(self, d: Drive) -> None:
         """Transition 15: the fault is acknowledged; its error is no longer active."""
@@ -300,7 +303,7 @@ class DriveSimulator:
 
     def _heartbeat(self, d: Drive, t_s: float) -> None:
         if self.send is not None:
-            self.send(pf.cob_id(Function.HEARTBEAT, d.node), pf.encode_heartbeat(pf.Heartbeat(d.node, d.nmt)), t_s)
+            self.send(cob_id(Function.HEARTBEAT, d.node), encode_heartbeat(Heartbeat(d.node, d.nmt)), t_s)
 
     def fault(self, d: Drive, code: int, register: int, t_s: float, detail: str) -> None:
         """A fault of drive ``d`` at ``t_s``: EMCY, fault reaction, torque off or ramped."""
@@ -360,7 +363,7 @@ class DriveSimulator:
                 self._heartbeat(d, t_s)
                 d.next_heartbeat_s = t_s + d.heartbeat_s
 
-    def _nmt(self, msg: pf.Nmt, t_s: float, bus: int = 0) -> None:
+    def _nmt(self, msg: Nmt, t_s: float, bus: int = 0) -> None:
         on_bus = self._bus_drives[bus]  # NMT addresses the nodes of its bus
         targets = on_bus if msg.node == 0 else [d for d in on_bus if d.node == msg.node]
         for d in targets:
@@ -442,13 +445,13 @@ class DriveSimulator:
             if arbitration_id in self._sync_ids:
                 # 0x1019 = 0: SYNC carries no counter and has 0 bytes, else 1 (CiA 301, CO_SYNC.c)
                 if self._sync_counter_overflow:
-                    counter = pf.decode_sync(data).counter
+                    counter = decode_sync(data).counter
                 elif len(data):
                     raise FrameLengthError(f"SYNC: expected 0 data bytes (0x1019 = 0), got {len(data)}")
                 else:
                     counter = 0
             elif arbitration_id == Function.NMT:
-                nmt = pf.decode_nmt(data)
+                nmt = decode_nmt(data)
             else:
                 sdo = self._by_sdo.get(arbitration_id)
                 if sdo is not None:

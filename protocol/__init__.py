@@ -1,7 +1,10 @@
 """canarm wire protocol: the one definition of every CAN frame on the bus.
 
 Controller and simulated drive import from here and never pack bytes
-themselves.  See :mod:`protocol.frames` for the table of frames.
+themselves.  One module per CANopen service (:mod:`protocol.nmt`, :mod:`protocol.sync`,
+:mod:`protocol.emcy`, :mod:`protocol.heartbeat`, :mod:`protocol.sdo`, :mod:`protocol.pdo`);
+:mod:`protocol.frames` has the shared frame type and the COB-ID arithmetic, and its docstring
+the table of the rooms.
 """
 
 from __future__ import annotations
@@ -9,7 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from . import busload, cia402, errors, frames, scaling
+from . import busload, cia402, dispatch, echo, emcy, errors, frames, heartbeat, nmt, pdo_default, scaling, sync
 from .busload import bus_load_percent, canarm_traffic, cycle_bits, frame_bits, frame_bytes, load_for_cycle
 from .cia402 import (
     MODE_CST,
@@ -22,56 +25,30 @@ from .cia402 import (
     state_from_statusword,
     statusword_for,
 )
+from .dispatch import FRAMES, FRAME_BY_NAME, Frame, classify, decode, encode, lookup
+from .emcy import Emcy, decode_emcy, encode_emcy
 from .errors import FrameLengthError, ProtocolError, UnknownFrameError, ValueRangeError
-from .frames import (
-    FRAME_BY_NAME,
-    FRAMES,
-    NMT_ALL_NODES,
-    NODE_ID_MAX,
-    NODE_ID_MIN,
-    SYNC_COUNTER_MAX,
-    SYNC_COUNTER_MIN,
-    VELOCITY_UNIT_RADPS,
-    Buffer,
-    Emcy,
-    Frame,
-    FrameDef,
-    Function,
-    Heartbeat,
-    Nmt,
-    NmtCommand,
-    NmtState,
+from .frames import NODE_ID_MAX, NODE_ID_MIN, Buffer, FrameDef, Function, Signal, cob_id
+from .heartbeat import Heartbeat, decode_heartbeat, encode_heartbeat
+from .nmt import NMT_ALL_NODES, Nmt, NmtCommand, NmtState, decode_nmt, encode_nmt
+from .pdo_default import (
     Rpdo1,
-    Signal,
-    Sync,
     Tpdo1,
     Tpdo2,
-    classify,
-    cob_id,
-    decode,
-    decode_emcy,
-    decode_heartbeat,
-    decode_nmt,
     decode_rpdo1,
-    decode_sync,
     decode_tpdo1,
     decode_tpdo2,
-    encode,
-    encode_emcy,
-    encode_heartbeat,
-    encode_nmt,
     encode_rpdo1,
-    encode_sync,
     encode_tpdo1,
     encode_tpdo2,
-    lookup,
-    next_sync_counter,
 )
-from .scaling import DriveScaling
+from .scaling import VELOCITY_UNIT_RADPS, DriveScaling
+from .sync import SYNC_COUNTER_MAX, SYNC_COUNTER_MIN, Sync, decode_sync, encode_sync, next_sync_counter
 
 __all__ = [
     # modules
-    "busload", "cia402", "dbc", "errors", "frames", "scaling",
+    "busload", "cia402", "dbc", "dispatch", "echo", "emcy", "errors", "frames", "heartbeat", "nmt",
+    "pdo_default", "scaling", "sync",
     # errors
     "ProtocolError", "FrameLengthError", "UnknownFrameError", "ValueRangeError",
     # definition

@@ -31,7 +31,8 @@ from collections.abc import Iterable, Mapping
 from typing import Final
 
 from .errors import ValueRangeError
-from .frames import RPDO1_FRAME, SYNC_FRAME, TPDO1_FRAME, TPDO2_FRAME
+from .pdo_default import RPDO1_FRAME, TPDO1_FRAME, TPDO2_FRAME
+from .sync import SYNC_FRAME
 
 __all__ = [
     "CAN_FRAME_HEADER_SFF_BITS",

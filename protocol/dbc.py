@@ -19,7 +19,8 @@ from cantools.database.can import Database, Message, Node
 from cantools.database.can import Signal as DbcSignal
 from cantools.database.conversion import BaseConversion
 
-from .frames import FRAMES, NODE_ID_MAX, NODE_ID_MIN, FrameDef, Signal
+from .dispatch import FRAMES
+from .frames import NODE_ID_MAX, NODE_ID_MIN, FrameDef, Signal
 from .scaling import DriveScaling
 
 __all__ = ["DBC_PATH", "CONTROLLER", "drive_name", "message_name", "build_database",

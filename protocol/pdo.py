@@ -188,7 +188,8 @@ def pdo_frame(od: ObjectDictionary, codec: PdoCodec, *, receive: bool, number: i
     """The frame of a PDO compiled from a mapping: each mapped object becomes the signal that
     :data:`protocol.frames.FRAMES` defines for its index (units, scale), or one named after
     the dictionary's entry."""
-    from .frames import FRAMES, Signal
+    from .dispatch import FRAMES
+    from .frames import Signal
 
     known = {sig.index: sig for f in FRAMES for sig in f.signals if sig.index is not None}
     signals, offsets, pos = [], [], 0

@@ -16,15 +16,15 @@ import time
 
 import can
 
-from protocol import frames as pf
-from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, Function
+from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID
+from protocol.frames import Function, cob_id
 
 
 def ours(nodes: list[int]) -> set[int]:
     ids = {int(Function.NMT), int(Function.SYNC), ECHO_REQUEST_ID, ECHO_REPLY_ID}
     for n in nodes:
         for fn in (Function.SYNC, Function.TPDO1, Function.TPDO2, Function.RPDO1, Function.HEARTBEAT):
-            ids.add(pf.cob_id(fn, n))
+            ids.add(cob_id(fn, n))
         ids.update({0x300 + n, 0x380 + n, 0x400 + n, 0x480 + n, 0x500 + n, 0x580 + n, 0x600 + n})
     return ids
 
@@ -54,7 +54,7 @@ def main() -> int:
                                  is_extended_id=False))
             node = rng.choice(nodes)
             short = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 4)))
-            bus.send(can.Message(arbitration_id=pf.cob_id(Function.RPDO1, node), data=short, is_extended_id=False))
+            bus.send(can.Message(arbitration_id=cob_id(Function.RPDO1, node), data=short, is_extended_id=False))
             if a.sync_after is not None and time.monotonic() - t0 >= a.sync_after:
                 counter = counter % 240 + 1
                 bus.send(can.Message(arbitration_id=int(Function.SYNC), data=bytes([counter]), is_extended_id=False))

@@ -23,7 +23,10 @@ from canarm.analyze.reader import open_capture
 from canarm.analyze.report import build_report
 from canarm.cli import main
 from protocol import sdo
-from protocol.frames import Emcy, Heartbeat, NmtState, encode
+from protocol.dispatch import encode
+from protocol.emcy import Emcy
+from protocol.heartbeat import Heartbeat
+from protocol.nmt import NmtState
 from protocol.od import DEVICE_NAME
 
 TOLERANT = ["--set", "drive.sync_timeout_periods=200", "--set", "drive.rpdo_timeout_ms=500",

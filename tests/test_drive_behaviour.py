@@ -17,12 +17,14 @@ from canarm import scenario
 from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from canarm.run.setup import build
-from protocol import frames as pf
+from protocol.emcy import Emcy, decode_emcy
+from protocol.nmt import Nmt, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
+from protocol.sync import encode_sync
 from protocol import sdo
-from protocol.cia402 import ControlCommand as C
-from protocol.cia402 import ErrorCode, PowerState, state_from_statusword, statusword_for
+from protocol.cia402 import ControlCommand as C, ErrorCode, PowerState, state_from_statusword, statusword_for
 from protocol.eds import EDS_PATH
-from protocol.frames import NmtCommand, NmtState
+from protocol.nmt import NmtCommand, NmtState
 from protocol.od import PDO_NOT_VALID, build_dictionary, map_entry
 from protocol.pdo import PdoMappingError, compile_pdo
 from protocol.sdo import SdoAbortCode as A
@@ -62,18 +64,18 @@ class Node:
         assert got == sdo.DownloadResponse(index, sub), got
 
     def nmt(self, command: NmtCommand, node: int = 0) -> None:
-        self.sim.handle(0x000, pf.encode_nmt(pf.Nmt(command, node)), self.t)
+        self.sim.handle(0x000, encode_nmt(Nmt(command, node)), self.t)
 
     def sync(self) -> None:
         self.t += T
         overflow = self.sim.drives[0].comm.values[(0x1019, 0)]
         self.counter = self.counter % overflow + 1 if overflow else 0
-        self.sim.handle(0x080, pf.encode_sync(self.counter) if overflow else b"", self.t)
+        self.sim.handle(0x080, encode_sync(self.counter) if overflow else b"", self.t)
         self.sim.tick(self.t)
 
     def rpdo1(self, cw: int, torque: int = 0, nodes: tuple[int, ...] = (1, 2)) -> None:
         for n in nodes:
-            self.sim.handle(0x200 + n, pf.encode_rpdo1(pf.Rpdo1(n, cw, torque)), self.t)
+            self.sim.handle(0x200 + n, encode_rpdo1(Rpdo1(n, cw, torque)), self.t)
 
     def tick(self, dt: float) -> None:
         self.t += dt
@@ -82,8 +84,8 @@ class Node:
     def frames(self, cob: int) -> list[tuple[int, bytes, float]]:
         return [f for f in self.sent if f[0] == cob]
 
-    def emcy(self, node: int) -> list[pf.Emcy]:
-        return [pf.decode_emcy(node, data) for cob, data, _ in self.sent if cob == 0x80 + node]
+    def emcy(self, node: int) -> list[Emcy]:
+        return [decode_emcy(node, data) for cob, data, _ in self.sent if cob == 0x80 + node]
 
     def state(self, node: int = 1) -> PowerState:
         return self.sim.drives[node - 1].power.state
@@ -240,7 +242,7 @@ def test_an_rpdo_cob_id_consumed_by_two_drives_reaches_both() -> None:
 def test_a_longer_rpdo_is_used_with_one_emcy_a_shorter_one_is_refused() -> None:
     n = Node()
     n.nmt(NmtCommand.START)
-    long = pf.encode_rpdo1(pf.Rpdo1(1, C.SHUTDOWN, 0)) + b"\xAA\xBB"
+    long = encode_rpdo1(Rpdo1(1, C.SHUTDOWN, 0)) + b"\xAA\xBB"
     for _ in range(3):
         n.sim.handle(0x201, long, n.t)
         n.sync()
@@ -336,7 +338,7 @@ def test_fault_reset_sends_the_error_reset_emcy_and_clears_0x1001() -> None:
     n.rpdo1(C.FAULT_RESET)
     n.sync()
     assert n.state() is PowerState.SWITCH_ON_DISABLED
-    assert n.emcy(1)[-1] == pf.Emcy(1, ErrorCode.NO_ERROR, 0, bytes(5))
+    assert n.emcy(1)[-1] == Emcy(1, ErrorCode.NO_ERROR, 0, bytes(5))
     assert n.read(1, 0x1001, fmt="<B") == 0
     n.ok(1, 0x1003, 0, 0, "<B")  # clear the history
     assert n.read(1, 0x1003, 0, "<B") == 0

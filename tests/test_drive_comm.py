@@ -5,8 +5,8 @@ from __future__ import annotations
 import struct
 
 from firmware_sim.comm import DriveComm
-from protocol import frames as pf
 from protocol.od import DriveDefaults, build_dictionary, map_entry
+from protocol.pdo_default import Tpdo1, Tpdo2, encode_tpdo1, encode_tpdo2
 
 NODE = 4
 
@@ -43,8 +43,8 @@ def test_sync_frames_follow_transmission_types() -> None:
     assert [k for k, cobs in sent.items() if 0x280 + NODE in cobs] == [1, 5, 10]
     v[(0x6041, 0)] = 0x637
     frames = dict(c.sync_frames(11, 11e-3))  # a state change: TPDO2 at once
-    assert frames[0x180 + NODE] == pf.encode_tpdo1(pf.Tpdo1(NODE, 1234, -5))
-    assert frames[0x280 + NODE] == pf.encode_tpdo2(pf.Tpdo2(NODE, 0x637, 17, 0, 10))
+    assert frames[0x180 + NODE] == encode_tpdo1(Tpdo1(NODE, 1234, -5))
+    assert frames[0x280 + NODE] == encode_tpdo2(Tpdo2(NODE, 0x637, 17, 0, 10))
 
 
 def test_reconfigured_by_sdo() -> None:

@@ -6,10 +6,13 @@ import struct
 
 from canarm.run.setup import build
 from canarm.scenario import load
-from protocol import frames as pf
+from protocol.emcy import decode_emcy
+from protocol.nmt import Nmt, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
+from protocol.sync import encode_sync
 from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
-from protocol.frames import NmtCommand
+from protocol.nmt import NmtCommand
 from tests.drive_harness import commission
 
 PERIOD = 0.001
@@ -34,13 +37,13 @@ class Drives:
     def cycle(self, cw: int | None = ControlCommand.ENABLE_OPERATION, torque: int = 0, tick_every: int = 1) -> None:
         if cw is not None:
             for d in self.sim.drives:
-                self.sim.handle(0x200 + d.node, pf.encode_rpdo1(pf.Rpdo1(d.node, cw, torque)), self.t)
+                self.sim.handle(0x200 + d.node, encode_rpdo1(Rpdo1(d.node, cw, torque)), self.t)
         self.t += PERIOD
-        self.sim.handle(0x080, pf.encode_sync(1), self.t)
+        self.sim.handle(0x080, encode_sync(1), self.t)
         self.sim.tick(self.t)
 
     def enable(self, torque: int = 0) -> None:
-        self.sim.handle(0x000, pf.encode_nmt(pf.Nmt(NmtCommand.START, 0)), self.t)
+        self.sim.handle(0x000, encode_nmt(Nmt(NmtCommand.START, 0)), self.t)
         for cw in (ControlCommand.SHUTDOWN, ControlCommand.ENABLE_OPERATION):  # 2, then 3 + 4 at once
             self.cycle(cw)
         assert self.sim.states == [PowerState.OPERATION_ENABLED] * 2
@@ -89,13 +92,13 @@ def test_rpdo_deadline_from_0x1400_and_sync_loss_from_0x1006() -> None:
     d.sent.clear()
     for _ in range(4):
         d.cycle(None)  # SYNC, no RPDO
-    emcy = [pf.decode_emcy(cob - 0x80, data).error_code for cob, data, _ in d.sent if 0x81 <= cob <= 0x82]
+    emcy = [decode_emcy(cob - 0x80, data).error_code for cob, data, _ in d.sent if 0x81 <= cob <= 0x82]
     assert emcy == [ErrorCode.RPDO_TIMEOUT] and d.sim.states == [PowerState.FAULT, PowerState.OPERATION_ENABLED]
     d.sent.clear()
     d.t += 0.007  # no SYNC for 7 ms
     d.sim.tick(d.t)
     assert d.sim.states[1] is PowerState.FAULT
-    assert [pf.decode_emcy(2, data).error_code for cob, data, _ in d.sent if cob == 0x82] == [ErrorCode.SYNC_CONTROLLER]
+    assert [decode_emcy(2, data).error_code for cob, data, _ in d.sent if cob == 0x82] == [ErrorCode.SYNC_CONTROLLER]
 
 
 def test_master_heartbeat_lost_is_the_0x6007_reaction() -> None:
@@ -117,7 +120,7 @@ def test_master_heartbeat_lost_is_the_0x6007_reaction() -> None:
     assert d.sim.states[1] is PowerState.FAULT
     kinds = [e["kind"] for e in d.sim.events if e["kind"] in ("heartbeat_lost", "abort_connection", "drive_fault")]
     assert kinds.count("heartbeat_lost") == 2 and "abort_connection" in kinds and "drive_fault" in kinds
-    codes = [pf.decode_emcy(1, data).error_code for cob, data, _ in d.sent if cob == 0x81]
+    codes = [decode_emcy(1, data).error_code for cob, data, _ in d.sent if cob == 0x81]
     assert codes == [ErrorCode.HEARTBEAT]
 
 

@@ -20,10 +20,14 @@ import pytest
 from canarm.scenario import load
 from canarm.run.setup import build
 from firmware_sim.plant import ArmPlant
-from protocol import frames as pf
+from protocol.frames import cob_id
+from protocol.nmt import Nmt, encode_nmt
+from protocol.pdo_default import Rpdo1, Tpdo1, Tpdo2, decode_tpdo1, decode_tpdo2, encode_rpdo1
+from protocol.sync import encode_sync, next_sync_counter
 from protocol import sdo
 from protocol.cia402 import MODE_CST, PowerState, state_from_statusword
-from protocol.frames import Function, NmtCommand
+from protocol.frames import Function
+from protocol.nmt import NmtCommand
 from tests.drive_harness import commission
 
 S = PowerState
@@ -42,7 +46,7 @@ class Rig:
         self.k = 0  # SYNCs sent
         self.sim.start(0.0)
         commission(self.sim)  # what canarm's master writes first, 0x1019 and 0x6060 = 10 (CST) among them
-        self.sim.handle(Function.NMT, pf.encode_nmt(pf.Nmt(NmtCommand.START, 0)), 0.0)
+        self.sim.handle(Function.NMT, encode_nmt(Nmt(NmtCommand.START, 0)), 0.0)
         self.sent.clear()  # boot-up heartbeats, SDO responses
 
     @property
@@ -57,13 +61,13 @@ class Rig:
     def sync(self) -> list[tuple[int, bytes, float]]:
         """One SYNC; returns the PDO frames it caused (TPDO1, TPDO2)."""
         start = len(self.sent)
-        self.sim.handle(Function.SYNC, pf.encode_sync(self.counter), self.t)
-        self.counter = pf.next_sync_counter(self.counter)
+        self.sim.handle(Function.SYNC, encode_sync(self.counter), self.t)
+        self.counter = next_sync_counter(self.counter)
         self.k += 1
         return [f for f in self.sent[start:] if Function.TPDO1 < f[0] <= Function.TPDO2 + 127]
 
     def rpdo(self, node: int, controlword: int, torque_permille: int = 0) -> None:
-        self.sim.handle(pf.cob_id(Function.RPDO1, node), pf.encode_rpdo1(pf.Rpdo1(node, controlword, torque_permille)), self.t)
+        self.sim.handle(cob_id(Function.RPDO1, node), encode_rpdo1(Rpdo1(node, controlword, torque_permille)), self.t)
 
     def command_all(self, controlword: int, torque_permille: int = 0) -> list[tuple[int, bytes, float]]:
         for n in NODES:
@@ -79,13 +83,13 @@ class Rig:
         return self.sim.drives[NODES.index(node)]
 
 
-def tpdo1s(frames) -> dict[int, pf.Tpdo1]:
-    return {cob - Function.TPDO1: pf.decode_tpdo1(cob - Function.TPDO1, data)
+def tpdo1s(frames) -> dict[int, Tpdo1]:
+    return {cob - Function.TPDO1: decode_tpdo1(cob - Function.TPDO1, data)
             for cob, data, _ in frames if Function.TPDO1 < cob <= Function.TPDO1 + 127}
 
 
-def tpdo2s(frames) -> dict[int, pf.Tpdo2]:
-    return {cob - Function.TPDO2: pf.decode_tpdo2(cob - Function.TPDO2, data)
+def tpdo2s(frames) -> dict[int, Tpdo2]:
+    return {cob - Function.TPDO2: decode_tpdo2(cob - Function.TPDO2, data)
             for cob, data, _ in frames if Function.TPDO2 < cob <= Function.TPDO2 + 127}
 
 
@@ -258,12 +262,12 @@ def test_malformed_rpdo1_is_counted_and_ignored():
     rig.enable()
     rig.command_all(0x0F, 200)
     rig.rpdo(1, 0x0F, 400)  # valid, latched
-    rig.sim.handle(pf.cob_id(Function.RPDO1, 1), b"\x0f\x00\x10", rig.t)
+    rig.sim.handle(cob_id(Function.RPDO1, 1), b"\x0f\x00\x10", rig.t)
     assert rig.sim.rx_errors == 1
     assert rig.drive(1).active_torque_Nm == pytest.approx(20.0)
     rig.sync()
     assert rig.drive(1).active_torque_Nm == pytest.approx(40.0)
-    rig.sim.handle(pf.cob_id(Function.RPDO1, 2), b"\x0f\x00\x10", rig.t)
+    rig.sim.handle(cob_id(Function.RPDO1, 2), b"\x0f\x00\x10", rig.t)
     rig.sync()
     assert rig.sim.rx_errors == 2
     assert rig.drive(2).active_torque_Nm == pytest.approx(20.0)

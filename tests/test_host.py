@@ -20,9 +20,10 @@ from canarm.hil.verdict import STALL_EDGES_MS, gap_summary, long_cut_s, run_verd
 from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from controller.bus_integrity import ForeignFrameWatch, emcy_quick_stops
-from protocol import frames as pf
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
 from protocol.errors import ProtocolError
+from protocol.nmt import Nmt, NmtCommand, encode_nmt
+from protocol.sync import encode_sync
 from tests.test_safety import Drives
 
 T = 1e-3
@@ -141,21 +142,21 @@ def test_floors_default_to_the_run_at_most_10000_cycles() -> None:
 def test_foreign_frame_watch_tells_loopback_from_a_second_master() -> None:
     w = ForeignFrameWatch({0x201: 1}, loopback=True)
     for c in range(1, 6):
-        w.sent(0x080, pf.encode_sync(c))
+        w.sent(0x080, encode_sync(c))
         w.sent(0x201, b"\x0f\x00\x10\x00")
     for c in range(1, 4):  # our loopbacks, in order
-        assert not w.received(0x080, pf.encode_sync(c))
+        assert not w.received(0x080, encode_sync(c))
         assert not w.received(0x201, b"\x0f\x00\x10\x00")
-    assert not w.received(0x080, pf.encode_sync(5))  # the loopback of 4 was lost: resync
-    assert w.received(0x080, pf.encode_sync(77))  # nobody here sent this one
+    assert not w.received(0x080, encode_sync(5))  # the loopback of 4 was lost: resync
+    assert w.received(0x080, encode_sync(77))  # nobody here sent this one
     assert w.take_new() == [0x080] and w.counts[0x080] == 1
-    assert w.received(0x080, pf.encode_sync(78)) and w.take_new() == ()  # counted, not new
+    assert w.received(0x080, encode_sync(78)) and w.take_new() == ()  # counted, not new
     with pytest.raises(ProtocolError):  # a too-short RPDO1 is malformed, not a second master's
         w.received(0x201, b"\x0f")
     assert 0x201 not in w.counts
     no_loop = ForeignFrameWatch({0x201: 1}, loopback=False)
-    assert no_loop.received(0x080, pf.encode_sync(1))  # without loopback, any is foreign
-    assert no_loop.received(0x000, pf.encode_nmt(pf.Nmt(pf.NmtCommand.STOP, 0)))
+    assert no_loop.received(0x080, encode_sync(1))  # without loopback, any is foreign
+    assert no_loop.received(0x000, encode_nmt(Nmt(NmtCommand.STOP, 0)))
 
 
 def test_emcy_policy() -> None:
@@ -202,7 +203,7 @@ def test_drive_side_ignores_foreign_traffic_and_follows_its_parent() -> None:
     try:
         th.start()
         for c in range(1, 20):
-            b.send(can.Message(arbitration_id=0x080, data=pf.encode_sync(c), is_extended_id=False))
+            b.send(can.Message(arbitration_id=0x080, data=encode_sync(c), is_extended_id=False))
         time.sleep(0.5)
         assert th.is_alive()  # an idle timeout would have ended it after the burst
         stop.set()
@@ -264,7 +265,7 @@ def test_drive_side_ignores_29_bit_and_rtr_frames_for_its_11_bit_services() -> N
         assert ready.wait(10)
         b.send(can.Message(arbitration_id=0x000, data=start_all, is_extended_id=True))
         for c in range(1, 6):
-            b.send(can.Message(arbitration_id=0x080, data=pf.encode_sync(c), is_extended_id=True))
+            b.send(can.Message(arbitration_id=0x080, data=encode_sync(c), is_extended_id=True))
             b.send(can.Message(arbitration_id=0x080, is_remote_frame=True, dlc=1, is_extended_id=False))
             b.send(can.Message(arbitration_id=0x201, is_remote_frame=True, dlc=4, is_extended_id=False))
         states = heartbeat_states(0.5)

@@ -210,3 +210,34 @@ def test_no_module_is_long_without_saying_why() -> None:
 def test_the_length_check_reads_the_docstring() -> None:
     assert _says_why("The cycle table.\n\nOne module on purpose (about 880 lines): it is the wire table.")
     assert not _says_why("The cycle table.")
+
+
+#: The hand codecs of the default mapping's PDOs (protocol.pdo_default) are the reference the
+#: compiled ones are tested against: nothing of canarm's sends a PDO with them.
+_HAND_PDO_ENCODERS = {"encode_rpdo1", "encode_tpdo1", "encode_tpdo2"}
+_MAY_NAME_THEM = {"protocol.pdo_default", "protocol.dispatch", "protocol"}
+
+
+def _hand_pdo_encoder_uses(source: str) -> list[str]:
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] in ("protocol", "pdo_default", "dispatch"):
+            out += [a.name for a in node.names if a.name in _HAND_PDO_ENCODERS
+                    or (a.name == "encode" and node.module in ("protocol", "protocol.dispatch", "dispatch"))]
+        elif isinstance(node, ast.Attribute) and node.attr in _HAND_PDO_ENCODERS:
+            out.append(node.attr)
+    return out
+
+
+def test_pdos_are_encoded_only_by_the_codecs_compiled_from_the_mapping() -> None:
+    files = {_module_name(p): p for room in ROOMS for p in (ROOT / room).rglob("*.py")}
+    bad = sorted(f"{mod} uses {name}" for mod, path in files.items() if mod not in _MAY_NAME_THEM
+                 for name in _hand_pdo_encoder_uses(path.read_text()))
+    assert not bad, "; ".join(bad)
+
+
+def test_the_hand_pdo_encoder_check_sees_a_use() -> None:
+    assert _hand_pdo_encoder_uses("from protocol.pdo_default import Rpdo1, encode_rpdo1\n") == ["encode_rpdo1"]
+    assert _hand_pdo_encoder_uses("from protocol.dispatch import encode\n") == ["encode"]
+    assert _hand_pdo_encoder_uses("import protocol\nprotocol.encode_tpdo2(m)\n") == ["encode_tpdo2"]
+    assert _hand_pdo_encoder_uses("from protocol.sync import encode_sync\n") == []

@@ -47,17 +47,13 @@ from protocol import (
     lookup,
     next_sync_counter,
 )
+from protocol.dispatch import FRAME_BY_NAME
+from protocol.emcy import EMCY_FRAME
+from protocol.heartbeat import HEARTBEAT_FRAME
+from protocol.nmt import NMT_FRAME
+from protocol.pdo_default import RPDO1_FRAME, TPDO1_FRAME, TPDO2_FRAME
 from protocol.scaling import DriveScaling
-from protocol.frames import (
-    EMCY_FRAME,
-    FRAME_BY_NAME,
-    HEARTBEAT_FRAME,
-    NMT_FRAME,
-    RPDO1_FRAME,
-    SYNC_FRAME,
-    TPDO1_FRAME,
-    TPDO2_FRAME,
-)
+from protocol.sync import SYNC_FRAME
 
 # ---------------------------------------------------------------- strategies
 

@@ -13,13 +13,32 @@ from canopen.objectdictionary import datatypes as dt
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol import frames as pf
 from protocol.eds import EDS_PATH, eds_text, write_eds
 from protocol.od import (
-    CST_SUPPORTED, DEFAULT_RPDO_MAPS, DEFAULT_TPDO_MAPS, DEVICE_TYPE, DriveDefaults, build_dictionary,
-    interpolation_period, map_entry,
+    CST_SUPPORTED,
+    DEFAULT_RPDO_MAPS,
+    DEFAULT_TPDO_MAPS,
+    DEVICE_TYPE,
+    DriveDefaults,
+    build_dictionary,
+    interpolation_period,
+    map_entry,
 )
 from protocol.pdo import PdoMappingError, compile_pdo
+from protocol.pdo_default import (
+    RPDO1_FRAME,
+    TPDO1_FRAME,
+    TPDO2_FRAME,
+    Rpdo1,
+    Tpdo1,
+    Tpdo2,
+    decode_rpdo1,
+    decode_tpdo1,
+    decode_tpdo2,
+    encode_rpdo1,
+    encode_tpdo1,
+    encode_tpdo2,
+)
 from protocol.sdo import SdoAbortCode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -154,32 +173,32 @@ nodes = st.integers(1, 127)
 
 
 def test_default_mapping_is_todays_wire() -> None:
-    assert RPDO1.objects == ((0x6040, 0), (0x6071, 0)) and RPDO1.length == pf.RPDO1_FRAME.length
-    assert TPDO1.objects == ((0x6064, 0), (0x606C, 0)) and TPDO1.length == pf.TPDO1_FRAME.length
+    assert RPDO1.objects == ((0x6040, 0), (0x6071, 0)) and RPDO1.length == RPDO1_FRAME.length
+    assert TPDO1.objects == ((0x6064, 0), (0x606C, 0)) and TPDO1.length == TPDO1_FRAME.length
     assert TPDO2.objects == ((0x6041, 0), (0x6077, 0), (0x603F, 0), (0x6061, 0))
-    assert TPDO2.length == pf.TPDO2_FRAME.length
-    assert [s.index for s in pf.TPDO2_FRAME.signals] == [i for i, _ in TPDO2.objects]
+    assert TPDO2.length == TPDO2_FRAME.length
+    assert [s.index for s in TPDO2_FRAME.signals] == [i for i, _ in TPDO2.objects]
 
 
 @given(nodes, u16, i16)
 def test_rpdo1_bytes_equal_frames(node: int, cw: int, torque: int) -> None:
-    data = pf.encode_rpdo1(pf.Rpdo1(node, cw, torque))
+    data = encode_rpdo1(Rpdo1(node, cw, torque))
     assert RPDO1.pack(cw, torque) == data
-    assert RPDO1.unpack(data) == pf.decode_rpdo1(node, data)[1:]
+    assert RPDO1.unpack(data) == decode_rpdo1(node, data)[1:]
 
 
 @given(nodes, i32, i32)
 def test_tpdo1_bytes_equal_frames(node: int, position: int, velocity: int) -> None:
-    data = pf.encode_tpdo1(pf.Tpdo1(node, position, velocity))
+    data = encode_tpdo1(Tpdo1(node, position, velocity))
     assert TPDO1.pack(position, velocity) == data
-    assert TPDO1.unpack(data) == pf.decode_tpdo1(node, data)[1:]
+    assert TPDO1.unpack(data) == decode_tpdo1(node, data)[1:]
 
 
 @given(nodes, u16, i16, u16, i8)
 def test_tpdo2_bytes_equal_frames(node: int, sw: int, torque: int, error: int, mode: int) -> None:
-    data = pf.encode_tpdo2(pf.Tpdo2(node, sw, torque, error, mode))
+    data = encode_tpdo2(Tpdo2(node, sw, torque, error, mode))
     assert TPDO2.pack(sw, torque, error, mode) == data
-    assert TPDO2.unpack(data) == pf.decode_tpdo2(node, data)[1:]
+    assert TPDO2.unpack(data) == decode_tpdo2(node, data)[1:]
 
 
 def test_other_mappings_compile() -> None:

@@ -19,11 +19,15 @@ from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from canarm.run.setup import build
 from controller.node import CanMaster
-from protocol import frames as pf
+from protocol.dispatch import decode
+from protocol.emcy import decode_emcy
+from protocol.nmt import Nmt, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
+from protocol.sync import encode_sync
 from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
 from protocol.errors import ProtocolError
-from protocol.frames import NmtCommand, NmtState
+from protocol.nmt import NmtCommand, NmtState
 from tests.drive_harness import commission
 
 PAPER_TOLERANCE = {"m1": 0.02, "m2": 0.02, "k1": 0.10, "v1": 0.15, "k2": 0.05, "v2": 0.05}
@@ -44,15 +48,15 @@ class Drives:
         self.sent = [f for f in self.sent if f[0] & 0x780 != 0x580]
 
     def nmt(self, command: NmtCommand, node: int = 0) -> None:
-        self.sim.handle(0x000, pf.encode_nmt(pf.Nmt(command, node)), self.t)
+        self.sim.handle(0x000, encode_nmt(Nmt(command, node)), self.t)
 
     def cycle(self, controlword: int | None = ControlCommand.ENABLE_OPERATION, torque: int = 0) -> None:
         """One period: RPDO1 to every node (unless None), then SYNC and the drives' clock."""
         if controlword is not None:
             for d in self.sim.drives:
-                self.sim.handle(0x200 + d.node, pf.encode_rpdo1(pf.Rpdo1(d.node, controlword, torque)), self.t)
+                self.sim.handle(0x200 + d.node, encode_rpdo1(Rpdo1(d.node, controlword, torque)), self.t)
         self.t += self.T
-        self.sim.handle(0x080, pf.encode_sync(1), self.t)
+        self.sim.handle(0x080, encode_sync(1), self.t)
         self.sim.tick(self.t)
 
     def enable(self) -> None:
@@ -111,7 +115,7 @@ def test_stopped_while_powered_is_a_fault_with_emcy() -> None:
     assert d.sim.states == [PowerState.OPERATION_ENABLED] * 2 and not d.frames(0x080)
     d.nmt(NmtCommand.STOP)
     assert d.sim.states == [PowerState.FAULT] * 2
-    codes = [pf.decode_emcy(cid - 0x80, data).error_code for cid, data, _ in d.frames(0x080) if cid != 0x080]
+    codes = [decode_emcy(cid - 0x80, data).error_code for cid, data, _ in d.frames(0x080) if cid != 0x080]
     assert codes == [ErrorCode.COMMUNICATION] * 2
     assert all(x.active_torque_Nm == 0 for x in d.sim.drives)
 
@@ -161,7 +165,7 @@ def test_sync_loss_faults_the_drive_with_emcy() -> None:
     d.t += 1.6 * d.T  # no SYNC for 1.6 periods
     d.sim.tick(d.t)
     assert d.sim.states == [PowerState.FAULT] * 2
-    emcy = [pf.decode_emcy(cid - 0x80, data) for cid, data, _ in d.frames(0x080) if cid != 0x080]
+    emcy = [decode_emcy(cid - 0x80, data) for cid, data, _ in d.frames(0x080) if cid != 0x080]
     assert [e.error_code for e in emcy] == [ErrorCode.SYNC_CONTROLLER] * 2
 
 
@@ -184,7 +188,7 @@ def test_malformed_frames_are_counted_and_reported_never_fatal() -> None:
     d.sim.handle(0x201, b"\x0f", d.t)
     d.sim.handle(0x080, b"\x01\x02", d.t)
     assert d.sim.rx_errors == 2 and d.sim.states == [PowerState.OPERATION_ENABLED] * 2
-    codes = [pf.decode_emcy(cid - 0x80, data).error_code for cid, data, _ in d.frames(0x080)[before:] if cid != 0x080]
+    codes = [decode_emcy(cid - 0x80, data).error_code for cid, data, _ in d.frames(0x080)[before:] if cid != 0x080]
     assert ErrorCode.PDO_LENGTH in codes and ErrorCode.SYNC_LENGTH in codes
 
 
@@ -338,7 +342,7 @@ def test_fuzz_100k_frames_decoders_and_receive_paths(batch: list[tuple[int, byte
     paths survive every frame."""
     for cid, data in batch:
         try:
-            pf.decode(cid, data)
+            decode(cid, data)
         except ProtocolError:
             pass
         _SIM.handle(cid, data, 0.0)

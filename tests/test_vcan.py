@@ -30,8 +30,12 @@ from pathlib import Path
 import can
 import pytest
 
-from protocol import frames
 from protocol.cia402 import PowerState, state_from_statusword
+from protocol.dispatch import classify, decode, encode
+from protocol.frames import Function
+from protocol.heartbeat import Heartbeat
+from protocol.nmt import NmtCommand, NmtState
+from protocol.pdo_default import decode_tpdo2
 
 ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "protocol" / "canarm.dbc"
@@ -134,16 +138,16 @@ def test_socketcan_two_buses_exchange_frames(vcan0: str) -> None:
 
     The frames are heartbeats of the project's protocol, so the tier's capture of vcan0 holds
     nothing the DBC does not know."""
-    sent = [frames.Heartbeat(node=1, state=frames.NmtState.PRE_OPERATIONAL),
-            frames.Heartbeat(node=2, state=frames.NmtState.OPERATIONAL)]
+    sent = [Heartbeat(node=1, state=NmtState.PRE_OPERATIONAL),
+            Heartbeat(node=2, state=NmtState.OPERATIONAL)]
     with can.Bus(interface="socketcan", channel=vcan0) as a, can.Bus(interface="socketcan", channel=vcan0) as b:
         for tx, rx, msg in ((a, b, sent[0]), (b, a, sent[1])):
-            cob, data = frames.encode(msg)
+            cob, data = encode(msg)
             tx.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
             got = _recv_exactly(rx)
             assert (got.arbitration_id, bytes(got.data), got.is_extended_id, got.is_error_frame) == (cob, data, False, False)
             assert got.channel == vcan0
-            assert frames.decode(got.arbitration_id, got.data) == msg
+            assert decode(got.arbitration_id, got.data) == msg
             # the sender does not get its own frame back (receive_own_messages is off)
             assert tx.recv(timeout=0.2) is None
 
@@ -219,8 +223,8 @@ def _power_states(lines: list[str]) -> dict[int, list[tuple[float, PowerState]]]
     states: dict[int, list[tuple[float, PowerState]]] = {n: [] for n in NODES}
     for line in lines:
         ts, cob, data = _frame(line)
-        if 0x281 <= cob <= 0x2FF and frames.classify(cob)[0] is frames.Function.TPDO2:
-            t = frames.decode_tpdo2(cob - 0x280, data)
+        if 0x281 <= cob <= 0x2FF and classify(cob)[0] is Function.TPDO2:
+            t = decode_tpdo2(cob - 0x280, data)
             states.setdefault(t.node, []).append((ts, state_from_statusword(t.statusword)))
     return states
 
@@ -316,7 +320,7 @@ def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> N
     assert lines, f"candump captured no frame of the run in {capture} after {t0}"
     # the floor probe's echo frames are a measurement, not the protocol, and not in the DBC
     echo_ids = decoder.echo_ids()
-    assert echo_ids, "no echo probe ids found in protocol.frames"
+    assert echo_ids, "no echo probe ids found in protocol.echo"
     proto = [line for line in lines if not (_LINE.match(line) and int(_LINE.match(line)["id"], 16) in echo_ids)]
     decoded = decoder.decode(proto, DBC)
     bad = [line for line, name in decoded if name is None]
@@ -331,9 +335,9 @@ def test_realtime_two_process_hil_over_socketcan(vcan0: str, hil_out: Path) -> N
 
     # one TPDO1 per drive for every SYNC while the drives are NMT operational (between the
     # controller's NMT start and stop; a SYNC right before the stop may go unanswered)
-    nmt = [(i, frames.decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
-    starts = [i for i, m in nmt if m.command is frames.NmtCommand.START]
-    stops = [i for i, m in nmt if m.command is frames.NmtCommand.STOP]
+    nmt = [(i, decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
+    starts = [i for i, m in nmt if m.command is NmtCommand.START]
+    stops = [i for i, m in nmt if m.command is NmtCommand.STOP]
     assert starts and stops and starts[0] < stops[-1], f"NMT frames: {nmt}"
     span = Counter(name for _, name in decoded[starts[0]:stops[-1] + 1])
     syncs = span["SYNC"]
@@ -407,9 +411,9 @@ def test_realtime_hil_on_two_socketcan_buses(vcan_buses: tuple[str, ...], hil_bu
     for n, iface in home.items():
         mine = [line for line in proto if _LINE.match(line)["iface"] == iface]
         decoded = decoder.decode(mine, DBC)
-        nmt = [(i, frames.decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
-        starts = [i for i, m in nmt if m.command is frames.NmtCommand.START]
-        stops = [i for i, m in nmt if m.command is frames.NmtCommand.STOP]
+        nmt = [(i, decode(0, _frame(line)[2])) for i, (line, name) in enumerate(decoded) if name == "NMT"]
+        starts = [i for i, m in nmt if m.command is NmtCommand.START]
+        stops = [i for i, m in nmt if m.command is NmtCommand.STOP]
         assert starts and stops and starts[0] < stops[-1], f"{iface}: NMT frames {nmt}"
         span = Counter(name for _, name in decoded[starts[0]:stops[-1] + 1])
         assert span["SYNC"] > 0 and span["SYNC"] - 1 <= span[f"TPDO1_node{n}"] <= span["SYNC"], (iface, dict(span))

@@ -18,8 +18,9 @@ from typing import Any, Final
 import numpy as np
 
 from protocol.busload import frame_bits
+from protocol.emcy import decode_emcy
 from protocol.errors import ProtocolError
-from protocol.frames import Function, decode_emcy
+from protocol.frames import Function
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
 
 from .mapping import KINDS, K, Mapping, kind_table

@@ -18,9 +18,19 @@ from typing import Any, Final, NamedTuple
 import numpy as np
 from canopen.objectdictionary import ObjectDictionary
 
-from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, Function
-from protocol.od import (PDO_COUNT, PDO_MAX_ENTRIES, PDO_NOT_VALID, RPDO_COMM, RPDO_MAP, TPDO_COMM, TPDO_MAP,
-                         build_dictionary, split_map_entry)
+from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID
+from protocol.frames import Function
+from protocol.od import (
+    PDO_COUNT,
+    PDO_MAX_ENTRIES,
+    PDO_NOT_VALID,
+    RPDO_COMM,
+    RPDO_MAP,
+    TPDO_COMM,
+    TPDO_MAP,
+    build_dictionary,
+    split_map_entry,
+)
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
 
 from ..usage import UsageError

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Final
 
 from protocol.cia402 import ErrorCode
-from protocol.frames import NmtCommand, NmtState
+from protocol.nmt import NmtCommand, NmtState
 
 __all__ = ["emcy_text", "nmt_state_text", "nmt_command_text", "error_register_text"]
 

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from controller.commissioning import Commissioner, CommissioningError
-from protocol import frames as pf
+from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
 from protocol.od import map_entry
 from protocol.sdo import InitiateUpload, encode_request
 
@@ -121,12 +121,12 @@ def configure_only(s: Scenario, bus: can.BusABC, *, clock: Callable[[], float] =
 
     if s.master.reset_on_start:
         for c in cs:
-            send(0x000, pf.encode_nmt(pf.Nmt(pf.NmtCommand.RESET_COMMUNICATION, c.node)))
+            send(0x000, encode_nmt(Nmt(NmtCommand.RESET_COMMUNICATION, c.node)))
     while not all(c.done for c in cs):
         msg = bus.recv(0.001)
         t = clock() - t0
         if hb_s > 0 and t >= next_hb:
-            send(hb_id, bytes([pf.NmtState.PRE_OPERATIONAL]))
+            send(hb_id, bytes([NmtState.PRE_OPERATIONAL]))
             next_hb = t + hb_s
         if msg is not None and not msg.is_error_frame:
             c = by_heartbeat.get(msg.arbitration_id) or by_response.get(msg.arbitration_id)

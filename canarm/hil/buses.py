@@ -10,8 +10,8 @@ import socket
 import sys
 from typing import Any
 
-from protocol import frames as pf
-from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, Function
+from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID
+from protocol.frames import Function, cob_id
 
 from ..scenario import ScenarioError
 from ..scenario.schema import Bus
@@ -182,8 +182,8 @@ def kind_table(nodes: list[int]) -> dict[int, str]:
     for n in nodes:
         for fn, name in ((Function.TPDO1, "TPDO1"), (Function.TPDO2, "TPDO2"), (Function.RPDO1, "RPDO1"),
                          (Function.HEARTBEAT, "HEARTBEAT")):
-            out[pf.cob_id(fn, n)] = name
-        out[pf.cob_id(Function.SYNC, n)] = "EMCY"
+            out[cob_id(fn, n)] = name
+        out[cob_id(Function.SYNC, n)] = "EMCY"
     return out
 
 

@@ -37,9 +37,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from protocol import frames as pf
+from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID, echo_sequence
 from protocol.errors import ProtocolError
-from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, Function
+from protocol.frames import Function, cob_id
+from protocol.pdo_default import RPDO1_FRAME
+from protocol.sync import SYNC_COUNTER_MAX, decode_sync
 
 from .buses import BusOpenError, kind_table
 from .busset import BusSet
@@ -115,8 +117,8 @@ def run_sim(
         tx[kinds.get(cid, "other")] += 1
 
     sim.send = send
-    own = {pf.cob_id(fn, n) for n in nodes for fn in (Function.TPDO1, Function.TPDO2, Function.HEARTBEAT)}
-    own |= {pf.cob_id(Function.SYNC, n) for n in nodes} | {ECHO_REPLY_ID}  # EMCY, echo replies
+    own = {cob_id(fn, n) for n in nodes for fn in (Function.TPDO1, Function.TPDO2, Function.HEARTBEAT)}
+    own |= {cob_id(Function.SYNC, n) for n in nodes} | {ECHO_REPLY_ID}  # EMCY, echo replies
     stop = Stopper(stop)
     sync_id = int(Function.SYNC)
     handle = sim.handle
@@ -130,8 +132,8 @@ def run_sim(
     timeout_s = max(setup.period_s / 2, 1e-4)
     t0 = mono()
     epoch0 = time.time()
-    rpdo_index = {pf.cob_id(Function.RPDO1, n): j for j, n in enumerate(nodes)}
-    rpdo_len = pf.RPDO1_FRAME.codec.size
+    rpdo_index = {cob_id(Function.RPDO1, n): j for j, n in enumerate(nodes)}
+    rpdo_len = RPDO1_FRAME.codec.size
     arrivals = Arrivals(len(nodes), n_bus)
     on_wall: bool | None = None  # are the bus's timestamps on this machine's wall clock?
     next_parent_check = t0
@@ -175,7 +177,7 @@ def run_sim(
                     # on IDE and RTR too).  Counted, never handled.
                     ignored["extended" if msg.is_extended_id else "remote"] += 1
                 elif cid == ECHO_REQUEST_ID:
-                    if len(msg.data) == 8 and pf.echo_sequence(msg.data) < PING_BASE:  # a probe cycle, not a ping
+                    if len(msg.data) == 8 and echo_sequence(msg.data) < PING_BASE:  # a probe cycle, not a ping
                         arrivals.echo.append(at)
                     tx_buses[i].send(can.Message(arbitration_id=ECHO_REPLY_ID, data=msg.data, is_extended_id=False))
                     echoes += 1
@@ -202,7 +204,7 @@ def run_sim(
                             first_sync.append(t)
                         sync_ns[i].append(t)
                         try:
-                            counters[i].append(pf.decode_sync(msg.data).counter)
+                            counters[i].append(decode_sync(msg.data).counter)
                         except ProtocolError:
                             counters[i].append(-1)
                         if several:
@@ -277,7 +279,7 @@ def _sync_figures(sync_ns: array, counters: array, period_ns: int) -> dict[str, 
     k = np.maximum(1, np.rint(d / period_ns)).astype(np.int64) if d.size else d
     c = np.frombuffer(counters, dtype=np.int16).astype(np.int64)
     if c.size > 1 and c.max() >= 0:  # all -1: SYNC without a counter (master.sync_counter: false)
-        step = (np.diff(c) - 1) % pf.SYNC_COUNTER_MAX
+        step = (np.diff(c) - 1) % SYNC_COUNTER_MAX
         counter_gaps = int(np.count_nonzero(step))
     else:
         counter_gaps = 0

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 # Echo probe frames (measurement only, not part of the drive protocol), defined in protocol/.
-from protocol.frames import ECHO_REPLY_ID, ECHO_REQUEST_ID, encode_echo
+from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID, encode_echo
 
 from .scheduler import NS_PER_S, DeadlineScheduler
 

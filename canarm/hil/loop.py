@@ -26,9 +26,9 @@ from pathlib import Path
 from typing import Any, Protocol, TextIO
 
 from dynamics.linalg import NotPositiveDefiniteError
-from protocol import frames as pf
 from protocol.cia402 import ControlCommand
-from protocol.frames import ECHO_REQUEST_ID, Function
+from protocol.echo import ECHO_REQUEST_ID
+from protocol.frames import Function, cob_id
 
 from . import floors as fl
 from .buses import LOOPBACK_INTERFACES, kind_table
@@ -348,10 +348,10 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
     recv = rx.recv
     mono = time.monotonic_ns
     wall = time.time
-    tpdo1_joint = {pf.cob_id(Function.TPDO1, nd): j for j, nd in enumerate(nodes)}
+    tpdo1_joint = {cob_id(Function.TPDO1, nd): j for j, nd in enumerate(nodes)}
     # The master's own ids go to the master, which tells its own frames looped back from a
     # second master's; the echo probe's requests are ours alone.
-    master_ids = frozenset({int(Function.NMT), int(Function.SYNC)} | {pf.cob_id(Function.RPDO1, nd) for nd in nodes})
+    master_ids = frozenset({int(Function.NMT), int(Function.SYNC)} | {cob_id(Function.RPDO1, nd) for nd in nodes})
     kinds = kind_table(nodes)
     rx_kinds = run.frames_rx_by_kind
     t0 = 0

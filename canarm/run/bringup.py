@@ -30,7 +30,7 @@ from typing import Callable
 from controller.commissioning import Commissioner, CommissioningError
 from controller.node import CanMaster
 from protocol import sdo as ps
-from protocol.frames import NmtCommand, NmtState
+from protocol.nmt import NmtCommand, NmtState
 
 from .records import BringupError
 

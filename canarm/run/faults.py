@@ -37,9 +37,11 @@ from typing import Callable, Sequence
 
 import can
 
+from protocol.dispatch import classify
 from protocol.errors import ProtocolError
-from protocol.frames import Function, Nmt, NmtCommand, classify, encode_nmt
+from protocol.frames import Function
 from protocol.message import Frame
+from protocol.nmt import Nmt, NmtCommand, encode_nmt
 
 from ..scenario import schema  # a fault's keys, kinds and defaults: schema.Fault
 

@@ -8,7 +8,7 @@ from typing import Callable
 
 from controller.node import CanMaster
 from protocol.cia402 import ControlCommand, PowerState
-from protocol.frames import NmtCommand
+from protocol.nmt import NmtCommand
 
 EventFn = Callable[[float, "int | None", str, str], None]
 

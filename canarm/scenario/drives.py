@@ -39,8 +39,8 @@ from canopen.objectdictionary import ObjectDictionary
 from controller.commissioning import PROFILE_DRIVE, DrivePlan, Expect, PdoConfig
 from protocol.eds import EDS_PATH, read_eds
 from protocol.od import DEFAULT_RPDO_MAPS, DEFAULT_TPDO_MAPS, build_dictionary, map_entry, split_map_entry
-from protocol.frames import SYNC_COUNTER_MAX
-from protocol.scaling import VELOCITY_UNIT_INC_PER_S, VELOCITY_UNIT_NAMES, VELOCITY_UNITS, DriveScaling
+from protocol.scaling import VELOCITY_UNITS, VELOCITY_UNIT_INC_PER_S, VELOCITY_UNIT_NAMES, DriveScaling
+from protocol.sync import SYNC_COUNTER_MAX
 
 from .schema import DriveSetup
 

@@ -7,7 +7,7 @@ Runs ``python -m cantools decode --single-line DBC < CAPTURE``, writes its outpu
 (candump -L names it in every line: vcan0, vcan1, ...) one line per message name with its
 count, and exits 1 if the capture is empty or any line did not decode (an unknown frame id,
 a wrong length, or a line that is not a frame), listing the first few.  The echo frames of
-canarm's real-time floor probe (protocol.frames.ECHO_REQUEST_ID / ECHO_REPLY_ID) are a
+canarm's real-time floor probe (protocol.echo.ECHO_REQUEST_ID / ECHO_REPLY_ID) are a
 measurement, not the protocol, and not in the DBC: they are counted apart (--ignore-ids
 overrides the list; "" ignores nothing).
 
@@ -50,8 +50,9 @@ _FRAME_ID = re.compile(r"^\(\d+\.\d+\) (?P<iface>\S+) (?P<id>[0-9A-Fa-f]{3}|[0-9
 
 
 def echo_ids() -> set[int]:
-    """The ids of canarm's echo probe (protocol.frames, earlier canarm.hil.floors; empty if none)."""
-    for module in ("protocol.frames", "canarm.hil.floors"):
+    """The ids of canarm's echo probe (protocol.echo, earlier protocol.frames or canarm.hil.floors;
+    empty if none)."""
+    for module in ("protocol.echo", "protocol.frames", "canarm.hil.floors"):
         try:
             mod = __import__(module, fromlist=["_"])
         except ImportError:
