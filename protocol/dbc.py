@@ -1,4 +1,4 @@
-"""DBC database generated from :data:`protocol.frames.FRAMES`, the PDO mapping in force, the\ndrives' SDO channels and the master's heartbeat.
+"""DBC database generated from :data:`protocol.dispatch.FRAMES`, the PDO mapping in force, the\ndrives' SDO channels and the master's heartbeat.
 
 The DBC is a *view* of the definition for candump/cantools/SavvyCAN users:
 one message per frame and node (SYNC and NMT once), signals in SI units for

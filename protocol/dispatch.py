@@ -13,11 +13,23 @@ from typing import Any, Callable, Final, TypeAlias
 
 from .emcy import EMCY_FRAME, Emcy, decode_emcy, encode_emcy
 from .errors import UnknownFrameError
-from .frames import MAX_COB_ID, NODE_ID_MAX, NODE_ID_MIN, NODE_IDS, Buffer, FrameDef, Function
+from .frames import MAX_COB_ID, NODE_IDS, NODE_ID_MAX, NODE_ID_MIN, Buffer, FrameDef, Function
 from .heartbeat import HEARTBEAT_FRAME, Heartbeat, decode_heartbeat, encode_heartbeat
 from .nmt import NMT_FRAME, Nmt, decode_nmt, encode_nmt
-from .pdo_default import (RPDO1_FRAME, TPDO1_FRAME, TPDO2_FRAME, Rpdo1, Tpdo1, Tpdo2, decode_rpdo1, decode_tpdo1,
-                          decode_tpdo2, encode_rpdo1, encode_tpdo1, encode_tpdo2)
+from .pdo_default import (
+    RPDO1_FRAME,
+    TPDO1_FRAME,
+    TPDO2_FRAME,
+    Rpdo1,
+    Tpdo1,
+    Tpdo2,
+    decode_rpdo1,
+    decode_tpdo1,
+    decode_tpdo2,
+    encode_rpdo1,
+    encode_tpdo1,
+    encode_tpdo2,
+)
 from .sync import SYNC_FRAME, Sync, decode_sync, encode_sync
 
 __all__ = ["FRAMES", "FRAME_BY_NAME", "Frame", "lookup", "classify", "decode", "encode"]

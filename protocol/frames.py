@@ -1,6 +1,6 @@
 """The shared frame type and the COB-ID arithmetic of the CANopen predefined connection set.
 
-CiA 301 7.3.3 (pre-defined connection set): 11-bit identifiers, a function code in the top four
+CiA 301 7.3 (pre-defined connection set): 11-bit identifiers, a function code in the top four
 bits and the node id 1..127 in the low seven; all multi-byte fields little endian.  Each
 service's frame lives in the module named after it, and is a :class:`FrameDef` of
 :class:`Signal` s defined here:

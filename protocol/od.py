@@ -78,7 +78,7 @@ def split_map_entry(value: int) -> tuple[int, int, int]:
     return value >> 16 & 0xFFFF, value >> 8 & 0xFF, value & 0xFF
 
 
-#: Today's wire as mappings (see :mod:`protocol.frames`): RPDO1 controlword + target torque.
+#: Today's wire as mappings (see :mod:`protocol.pdo_default`): RPDO1 controlword + target torque.
 DEFAULT_RPDO_MAPS: Final[tuple[tuple[int, ...], ...]] = (
     (map_entry(0x6040, 0, 16), map_entry(0x6071, 0, 16)),
     (), (), (),

@@ -4,7 +4,7 @@ A mapping entry names an object (index, sub) and its length in bits; the codec o
 the little-endian concatenation of its entries' types, so packing and unpacking a PDO is one
 precompiled struct call whatever the mapping.  The default mapping
 (:data:`protocol.od.DEFAULT_RPDO_MAPS` / ``DEFAULT_TPDO_MAPS``) compiles to exactly the
-layouts of :mod:`protocol.frames` (a test checks it byte for byte).
+layouts of :mod:`protocol.pdo_default` (a test checks it byte for byte).
 
 The mapping rules are CANopenNode's (``301/CO_PDO.c``, ``PDOconfigMap`` and
 ``OD_write_PDO_mapping``), so a drive and a master that check a mapping agree:
@@ -186,7 +186,7 @@ class PdoFrame:
 
 def pdo_frame(od: ObjectDictionary, codec: PdoCodec, *, receive: bool, number: int, cob_id: int) -> PdoFrame:
     """The frame of a PDO compiled from a mapping: each mapped object becomes the signal that
-    :data:`protocol.frames.FRAMES` defines for its index (units, scale), or one named after
+    :data:`protocol.dispatch.FRAMES` defines for its index (units, scale), or one named after
     the dictionary's entry."""
     from .dispatch import FRAMES
     from .frames import Signal

@@ -17,17 +17,16 @@ from canarm import scenario
 from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from canarm.run.setup import build
-from protocol.emcy import Emcy, decode_emcy
-from protocol.nmt import Nmt, encode_nmt
-from protocol.pdo_default import Rpdo1, encode_rpdo1
-from protocol.sync import encode_sync
 from protocol import sdo
 from protocol.cia402 import ControlCommand as C, ErrorCode, PowerState, state_from_statusword, statusword_for
 from protocol.eds import EDS_PATH
-from protocol.nmt import NmtCommand, NmtState
+from protocol.emcy import Emcy, decode_emcy
+from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
 from protocol.od import PDO_NOT_VALID, build_dictionary, map_entry
 from protocol.pdo import PdoMappingError, compile_pdo
+from protocol.pdo_default import Rpdo1, encode_rpdo1
 from protocol.sdo import SdoAbortCode as A
+from protocol.sync import encode_sync
 
 T = 0.001
 

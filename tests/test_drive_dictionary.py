@@ -6,13 +6,12 @@ import struct
 
 from canarm.run.setup import build
 from canarm.scenario import load
-from protocol.emcy import decode_emcy
-from protocol.nmt import Nmt, encode_nmt
-from protocol.pdo_default import Rpdo1, encode_rpdo1
-from protocol.sync import encode_sync
 from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
-from protocol.nmt import NmtCommand
+from protocol.emcy import decode_emcy
+from protocol.nmt import Nmt, NmtCommand, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
+from protocol.sync import encode_sync
 from tests.drive_harness import commission
 
 PERIOD = 0.001

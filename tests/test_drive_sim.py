@@ -1,5 +1,5 @@
 """firmware_sim.drive.DriveSimulator driven directly (no bus): frames in through `handle`, frames
-out through `send`, recorded as (cob_id, bytes, timestamp) and decoded with protocol.frames.
+out through `send`, recorded as (cob_id, bytes, timestamp) and decoded with the protocol's codecs.
 
 The simulator is the paper scenario's (`canarm.run.setup.build(...).simulator()`): nodes 1 and 2,
 1 kHz, TPDO2 every 10th SYNC, 100 Nm rated / 300 Nm max torque, 2^20 counts per revolution.
@@ -20,14 +20,12 @@ import pytest
 from canarm.scenario import load
 from canarm.run.setup import build
 from firmware_sim.plant import ArmPlant
-from protocol.frames import cob_id
-from protocol.nmt import Nmt, encode_nmt
-from protocol.pdo_default import Rpdo1, Tpdo1, Tpdo2, decode_tpdo1, decode_tpdo2, encode_rpdo1
-from protocol.sync import encode_sync, next_sync_counter
 from protocol import sdo
 from protocol.cia402 import MODE_CST, PowerState, state_from_statusword
-from protocol.frames import Function
-from protocol.nmt import NmtCommand
+from protocol.frames import Function, cob_id
+from protocol.nmt import Nmt, NmtCommand, encode_nmt
+from protocol.pdo_default import Rpdo1, Tpdo1, Tpdo2, decode_tpdo1, decode_tpdo2, encode_rpdo1
+from protocol.sync import encode_sync, next_sync_counter
 from tests.drive_harness import commission
 
 S = PowerState

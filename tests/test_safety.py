@@ -19,15 +19,14 @@ from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from canarm.run.setup import build
 from controller.node import CanMaster
-from protocol.dispatch import decode
-from protocol.emcy import decode_emcy
-from protocol.nmt import Nmt, encode_nmt
-from protocol.pdo_default import Rpdo1, encode_rpdo1
-from protocol.sync import encode_sync
 from protocol import sdo
 from protocol.cia402 import ControlCommand, ErrorCode, PowerState
+from protocol.dispatch import decode
+from protocol.emcy import decode_emcy
 from protocol.errors import ProtocolError
-from protocol.nmt import NmtCommand, NmtState
+from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
+from protocol.sync import encode_sync
 from tests.drive_harness import commission
 
 PAPER_TOLERANCE = {"m1": 0.02, "m2": 0.02, "k1": 0.10, "v1": 0.15, "k2": 0.05, "v2": 0.05}

@@ -1,6 +1,6 @@
 """CiA 301 / CiA 402 words for what a capture shows: EMCY error codes, NMT states and
 commands.  The codes themselves are protocol's (`protocol.cia402.ErrorCode`,
-`protocol.frames.NmtState`, `NmtCommand`); this is only how a report spells them."""
+`protocol.nmt.NmtState`, `NmtCommand`); this is only how a report spells them."""
 
 from __future__ import annotations
 
