@@ -46,6 +46,8 @@ def _check_buses(out: Path, channels: list[str], nodes: list[list[int]]) -> dict
     assert [x["channel"] for x in b["buses"]] == channels
     assert [x["nodes"] for x in b["buses"]] == nodes
     cycles = r["timing"]["syncs"]  # the bus cycles after commissioning
+    # one nominal load per bus, computed once (canarm.scenario.capacity.bus_loads): the busiest is the run's
+    assert b["nominal_load_percent"] == max(x["nominal_load_percent"] for x in b["buses"])
     for x in b["buses"]:
         assert x["frames"]["SYNC"] == cycles, x["channel"]  # its own SYNC in every cycle
         assert x["frames"]["TPDO1"] > 0 and x["frames"]["RPDO1"] > 0, x["channel"]

@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from protocol.busload import load_for_cycle
-
 from ..scenario import Scenario
-from ..scenario.schema import Bus, Timing
+from ..scenario.capacity import BusPlan, bus_loads
+from ..scenario.schema import Timing
 from .floors import period_errors_ns, ratio, stats_us
 from .buses import BALANCED_KINDS, FROM_CONTROLLER
 from .loop import ControlRun
@@ -26,13 +25,6 @@ from .scheduler import settings_line
 from .verdict import run_verdict
 
 PLOT_FILES = ("timing_period_error.png", "timing_rtt.png")
-
-
-def nominal_load_percent(b: Bus, t: Timing) -> float:
-    """The nominal cycle load of the one bus, or of the busiest of ``bus.buses``."""
-    if b.buses:
-        return max(load_for_cycle(len(x.nodes), t.rate_hz, b.tpdo2_every, x.bitrate or b.bitrate) for x in b.buses)
-    return load_for_cycle(len(b.nodes), t.rate_hz, b.tpdo2_every, b.bitrate)
 
 
 def _bus_rtt_us(run: ControlRun, joints: list[int]) -> dict[str, Any]:
@@ -47,22 +39,22 @@ def _bus_rtt_us(run: ControlRun, joints: list[int]) -> dict[str, Any]:
     return stats_us(rtt[answered].max(axis=1) if answered.any() else np.empty(0, dtype=np.int64))
 
 
-def per_bus(run: ControlRun, s: Scenario, section: list[dict[str, Any]], sim: Mapping[str, Any] | None) -> None:
+def per_bus(run: ControlRun, loads: list[BusPlan], section: list[dict[str, Any]], sim: Mapping[str, Any] | None) -> None:
     """Several buses: each bus's own real-time figures into its section of the report's bus
-    section: nominal load, round trip, and what the drives on it measured of its SYNCs."""
-    b = s.bus
+    section: nominal load (``loads``, one per bus as the scenario lists them), round trip, and
+    what the drives on it measured of its SYNCs."""
     first = 0
     sim_buses = {x["channel"]: x for x in (sim or {}).get("buses", [])}
-    for x, spec in zip(section, b.buses):
+    for x, spec in zip(section, loads):
         joints = list(range(first, first + len(spec.nodes)))
         first += len(spec.nodes)
-        nominal = load_for_cycle(len(spec.nodes), s.timing.rate_hz, b.tpdo2_every, spec.bitrate or b.bitrate)
-        if x["channel"] != spec.channel:  # bus.log's name for it (candump-safe), e.g. 239-74-163-2
-            x["bus_log_name"], x["channel"] = x["channel"], spec.channel
+        nominal = spec.load_percent
+        if x["channel"] != spec.name:  # bus.log's name for it (candump-safe), e.g. 239-74-163-2
+            x["bus_log_name"], x["channel"] = x["channel"], spec.name
         x["nominal_load_percent"] = nominal
         x["fits_bitrate"] = nominal <= 100.0
         x["rtt_us"] = _bus_rtt_us(run, joints)
-        d = sim_buses.get(spec.channel)
+        d = sim_buses.get(spec.name)
         if d is not None:
             x["drive_side"] = {k: d[k] for k in ("syncs", "sync_jitter_us", "sync_gaps", "sync_counter_gaps",
                                                  "frames_rx", "frames_tx_total")}
@@ -162,9 +154,10 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
     }
 
 
-def bus_extra(run: ControlRun, b: Bus, t: Timing, sim: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Lost frames from both sides' counts, the nominal load and whether it fits the bitrate."""
-    nominal = nominal_load_percent(b, t)
+def bus_extra(run: ControlRun, loads: list[BusPlan], sim: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Lost frames from both sides' counts, the nominal load (of the one bus, or of the busiest
+    of ``bus.buses``) and whether it fits the bitrate."""
+    nominal = max(x.load_percent for x in loads)
     out: dict[str, Any] = {
         "nominal_load_percent": nominal,
         "fits_bitrate": nominal <= 100.0,
@@ -208,9 +201,10 @@ def build_realtime_report(run: ControlRun, s: Scenario, sim: Mapping[str, Any] |
     r.events = sorted(events, key=lambda e: e["t_s"])
     report = build_report(r)
     report["timing"] = timing_section(run, s.timing, sim, s.drive.watchdogs)
-    report["bus"].update(bus_extra(run, s.bus, s.timing, sim))
+    loads = bus_loads(s)  # the nominal load of each bus, once; both sections read it
+    report["bus"].update(bus_extra(run, loads, sim))
     if s.bus.buses and report["bus"].get("buses"):
-        per_bus(run, s, report["bus"]["buses"], sim)
+        per_bus(run, loads, report["bus"]["buses"], sim)
     report["drive_side"] = dict(sim) if sim is not None else None
     d = s.drive
     shift = (sim.get("clock_origin_monotonic_ns", run.t0_ns) - run.t0_ns) / 1e9 if sim is not None else 0.0

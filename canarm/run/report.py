@@ -57,9 +57,6 @@ def _load(frame_lengths: dict, seconds: float, bitrate: float) -> float:
 def bus_section(result: RunResult) -> dict[str, Any]:
     bitrate = result.setup.scenario.bus.bitrate
     seconds = result.bus_time_s
-    traffic: dict[int, float] = {}
-    for (_kind, dlc), count in result.bus_frame_lengths.items():
-        traffic[dlc] = traffic.get(dlc, 0.0) + count / seconds if seconds > 0 else 0.0
     if result.buses:  # several buses: each its own section; the totals below are over all of them
         rates = {b.channel: b.bitrate or bitrate for b in result.setup.scenario.bus.buses}
         per_bus = [{"channel": b["channel"], "nodes": b["nodes"], "bitrate": rates.get(b["channel"], bitrate),
@@ -74,8 +71,7 @@ def bus_section(result: RunResult) -> dict[str, Any]:
         "frames": dict(sorted(result.bus_frames.items())),
         "frames_total": int(sum(result.bus_frames.values())),
         "seconds": seconds,
-        # Worst-case bit stuffing, kernel frame-length formula (include/linux/can/length.h).
-        "load_percent": bus_load_percent(traffic, bitrate) if traffic else 0.0,
+        "load_percent": _load(result.bus_frame_lengths, seconds, bitrate),
         # Frames a node sent that never reached the bus: the fault injector's drops and cuts
         # (the virtual bus itself delivers every frame).
         "lost_frames": result.lost_frames,
