@@ -1,4 +1,4 @@
-"""PDO codecs compiled from the mapping in force (0x16xx / 0x1Axx), one ``struct.Struct`` each.
+"""PDO codecs (CiA 301 7.2.2) compiled from the mapping in force (0x16xx / 0x1Axx), one ``struct.Struct`` each.
 
 A mapping entry names an object (index, sub) and its length in bits; the codec of a PDO is
 the little-endian concatenation of its entries' types, so packing and unpacking a PDO is one

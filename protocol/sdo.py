@@ -1,4 +1,4 @@
-"""CiA 301 SDO (service data object) frames: pure encode/decode, and the abort-code table.
+"""SDO (service data object, CiA 301 7.2.4) frames: pure encode/decode, and the abort-code table.
 
 Every SDO frame has 8 data bytes; byte 0 is the command specifier.  A client sends on
 0x600 + n, the server of node n answers on 0x580 + n.
