@@ -212,7 +212,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_control, compare_baseline=False)
 
     p = sub.add_parser("check-host", help="could this host drive real drives at this rate? the floors alone and a "
-                       "verdict against the scenario's drive watchdogs, in about --seconds")
+                       "verdict against the scenario's drive watchdogs; it takes as long as --seconds (default 10 s)")
     _scenario_args(p)
     _bus_args(p)
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate to judge (default: the scenario's, 1000)")

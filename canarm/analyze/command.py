@@ -71,7 +71,7 @@ def analyze(args: argparse.Namespace) -> int:
             cycles.close()
     if capture.frames == 0:
         why = f"; {capture.problems.bad_lines} line(s) could not be read" if capture.problems.bad_lines else ""
-        print(f"canarm analyze: {capture.path}: the capture has no CAN frames{why}", file=sys.stderr)
+        print(f"canarm: error: {capture.path}: the capture has no CAN frames{why}", file=sys.stderr)
         return EXIT_USAGE
     if args.bitrate:
         bitrate, bitrate_from = float(args.bitrate), "--bitrate"

@@ -76,6 +76,7 @@ def _bus(a: Analysis, b: BusState, bitrate: float) -> dict[str, Any]:
     if b.last_sync is not None and period_ns and b.t_first is not None:
         seconds = max(b.t_last, b.last_sync + period_ns / 1e9) - b.t_first
     frames = {KINDS[i]: int(n) for i, n in enumerate(b.counts) if n}
+    rtt = stats_dict(b.rtt)
     load = b.bits / seconds * 100.0 / bitrate if seconds > 0 else 0.0
     per_100ms = b.load_bins * 100.0 / (bitrate * LOAD_BIN_S)
     # the first and last bins are partial: left out of the spread unless that is all there is
@@ -100,7 +101,10 @@ def _bus(a: Analysis, b: BusState, bitrate: float) -> dict[str, Any]:
         "sync_jitter_us": stats_dict(b.sync_jitter),
         "sync_gaps": b.sync_gaps,
         "sync_gap_events": b.sync_gap_events,
-        "rtt_us": stats_dict(b.rtt),
+        "rtt_us": rtt,
+        # a frame takes tens of µs on any real bus: a round trip of exactly 0 means the capture's
+        # timestamps are simulated time (canarm's lockstep bus.log), which has no latency to measure
+        "simulated_time": bool(rtt["n"]) and rtt["max"] == 0.0,
         "command_latency_us": stats_dict(b.command_latency),
         "error_frames": int(b.counts[KINDS.index("ERROR")]),
         "error_frame_examples": b.error_frames,
@@ -130,6 +134,11 @@ def build_report(a: Analysis, bitrate: float, bitrate_from: str, scenario: str |
     }
 
 
+#: What the summary says of a capture on simulated time (``simulated_time`` in report.json).
+SIMULATED_TIME = ("every frame of a cycle has its SYNC's timestamp: simulated time (canarm's lockstep bus.log), "
+                  "where the frames take no time; a real-time run's bus.log or a capture of a real bus has latencies")
+
+
 def _us(st: dict[str, Any], key: str = "p99") -> str:
     v = st.get(key)
     return "-" if v is None else f"{v:.1f}"
@@ -155,7 +164,9 @@ def summary_lines(r: dict[str, Any]) -> list[str]:
                          f"{b['sync_gaps']} missing SYNC(s)")
         else:
             lines.append("  no SYNC on this bus")
-        if b["rtt_us"]["n"]:
+        if b.get("simulated_time"):
+            lines.append(f"  latencies: none measured — {SIMULATED_TIME}")
+        elif b["rtt_us"]["n"]:
             lines.append(f"  SYNC -> last TPDO1 (rtt) p50 {_us(b['rtt_us'], 'p50')} p99 {_us(b['rtt_us'])} us; "
                          f"command latency p50 {_us(b['command_latency_us'], 'p50')} us")
         extra = []
@@ -173,7 +184,9 @@ def summary_lines(r: dict[str, Any]) -> list[str]:
             hb = x["heartbeat"]
             miss = sum(v["missing"] for v in x["tpdo_missing"].values())
             parts = [f"  node {n}:"]
-            if x["tpdo_cycles"]:
+            if x["tpdo_cycles"] and b.get("simulated_time"):
+                parts.append(f"TPDO {miss} missing;")
+            elif x["tpdo_cycles"]:
                 parts.append(f"TPDO first/last p50 {_us(x['tpdo_latency_first_us'], 'p50')}/"
                              f"{_us(x['tpdo_latency_last_us'], 'p50')} p99 {_us(x['tpdo_latency_first_us'])}/"
                              f"{_us(x['tpdo_latency_last_us'])} us, {miss} missing;")

@@ -81,10 +81,7 @@ def validate(args: argparse.Namespace, s: scn.Scenario) -> int:
 
 
 def scenarios() -> int:
-    names: set[str] = set()
-    for d in scn._scenario_dirs():
-        names |= {str(p.relative_to(d).with_suffix("")) for p in d.rglob("*.yaml")}
-    print("\n".join(sorted(names)))
+    print("\n".join(scn.packaged()))
     return EXIT_OK
 
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 from .errors import ScenarioError
 
 if TYPE_CHECKING:
-    from .loader import _scenario_dirs, get, key_tree, load, parse_override, resolve_path
+    from .loader import _scenario_dirs, get, key_tree, load, packaged, parse_override, resolve_path
     from .schema import PARAMETERS, SECTIONS, Scenario
 
     #: Every key, as nested dicts (a section maps to its keys); sweeps check their axes with it.
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
 
 _FROM = {
     "get": "loader", "key_tree": "loader", "load": "loader", "parse_override": "loader", "resolve_path": "loader",
+    "packaged": "loader",
     "_scenario_dirs": "loader", "PARAMETERS": "schema", "SECTIONS": "schema", "Scenario": "schema",
 }
 
@@ -41,4 +42,4 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = ["PARAMETERS", "SCHEMA", "SECTIONS", "Scenario", "ScenarioError", "get", "key_tree", "load",
-           "parse_override", "resolve_path", "_scenario_dirs"]
+           "packaged", "parse_override", "resolve_path", "_scenario_dirs"]

@@ -22,6 +22,7 @@ schema and the key-naming of every message; the URDF checks live in `canarm.scen
 from __future__ import annotations
 
 import copy
+import difflib
 import math
 import re
 from functools import cache
@@ -90,13 +91,20 @@ def describe(t: Any, extra: dict | None = None, n: int = 0, model: str = "") -> 
     if extra.get("per_joint"):
         return f"a list of {n} values (one per joint)"
     if isinstance(t, (mi.FloatType, mi.IntType)):
-        text = "an integer" if isinstance(t, mi.IntType) else "a number"
+        integer = isinstance(t, mi.IntType)
+        text = "an integer" if integer else "a number"
+
+        def num(x: float) -> str:  # an integer's bound exactly, as a user would type it
+            return str(int(x)) if integer else f"{x:g}"
+
+        if t.ge is not None and t.le is not None:
+            return f"{text} from {num(t.ge)} to {num(t.le)}"
         if t.gt is not None:
-            text += f" > {t.gt:g}"
+            text += f" > {num(t.gt)}"
         elif t.ge is not None:
-            text += f" >= {t.ge:g}"
+            text += f" >= {num(t.ge)}"
         if t.le is not None:
-            text += f" <= {t.le:g}"
+            text += f" and <= {num(t.le)}" if (t.gt is not None or t.ge is not None) else f" <= {num(t.le)}"
         return text
     if isinstance(t, mi.StrType):
         return "a non-empty string" if t.min_length else "a string"
@@ -175,12 +183,13 @@ def _normalize(v: Any, t: Any, key: str, arm: tuple[int, str]) -> Any:
         return {k: _normalize(x, fields[k].type, _join(key, k), arm) for k, x in v.items()}
     if isinstance(t, (mi.VarTupleType, mi.ListType)):
         if extra.get("per_joint") and not isinstance(v, list):
-            v = [v] * n
+            v = _Broadcast([v] * n)  # one value for every joint: an error names the key, not [0]
         if not isinstance(v, list):
             return v
         if (extra.get("per_joint") or extra.get("joints")) and len(v) != n:
             raise _fail(key, describe(outer, n=n, model=model), v)
-        return [_normalize(x, t.item_type, f"{key}[{i}]", arm) for i, x in enumerate(v)]
+        items = [_normalize(x, t.item_type, f"{key}[{i}]", arm) for i, x in enumerate(v)]
+        return _Broadcast(items) if isinstance(v, _Broadcast) else items
     if isinstance(t, mi.DictType) and isinstance(v, dict):
         if isinstance(t.key_type, mi.StrType):  # YAML reads node ids as ints
             v = {str(k) if isinstance(k, int) and not isinstance(k, bool) else k: x for k, x in v.items()}
@@ -206,6 +215,11 @@ def _normalize(v: Any, t: Any, key: str, arm: tuple[int, str]) -> Any:
             if isinstance(t, mi.IntType) and v.is_integer():
                 v = int(v)
     return v
+
+
+class _Broadcast(list):
+    """A per-joint list made from the single value a user gave for every joint: a failure in
+    it is named by the key the user wrote (``controller.kp``), not by an index they did not."""
 
 
 def _merged(under: dict, over: dict) -> dict:
@@ -283,6 +297,10 @@ def _convert_as(data: Any, cls: type, root: Any, prefix: str, arm: tuple[int, st
         path = m.group("path") or ""
         t, value = _at(path, root, data)
         where = prefix + path if prefix else path.lstrip(".")
+        parent = _at(path.rsplit("[", 1)[0], root, data)[1] if path.endswith("]") else None
+        if isinstance(parent, _Broadcast):  # the one value given for every joint
+            form = f"{describe(t, n=arm[0], model=arm[1])} (a single value: every joint)"
+            raise _fail(where.rsplit("[", 1)[0], form, value) from None
         unknown = re.match(r"Object contains unknown field `(.*)`", m.group("what"))
         if unknown:  # normalize refuses these first; kept so that no message is msgspec's own
             raise ScenarioError(f"unknown key {_join(where, unknown.group(1))!r}") from None
@@ -471,7 +489,18 @@ def resolve_path(name: str | Path) -> Path:
     for d in _scenario_dirs():
         if (d / f"{stem}.yaml").is_file():
             return d / f"{stem}.yaml"
-    raise ScenarioError(f"scenario {str(name)!r}: no such file, and no packaged scenario of that name")
+    close = difflib.get_close_matches(stem, packaged(), n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ScenarioError(f"scenario {str(name)!r}: no such file, and no packaged scenario of that name "
+                        f"(canarm scenarios lists them{hint})")
+
+
+def packaged() -> list[str]:
+    """The names of the packaged scenarios (``canarm scenarios``), sorted."""
+    names: set[str] = set()
+    for d in _scenario_dirs():
+        names |= {p.relative_to(d).with_suffix("").as_posix() for p in d.rglob("*.yaml")}
+    return sorted(names)
 
 
 def _read(source: str | Path) -> dict:
