@@ -7,6 +7,11 @@ site_name: canarm
 site_description: Rehearse an adaptive robot controller on CAN before you connect real drives
 docs_dir: docs
 strict: true
+# Pages are NAME.html, not NAME/index.html: opened from files (site/index.html) every link goes
+# to a page, not to a directory listing. (The search box needs a server: mkdocs serve.)
+use_directory_urls: false
+extra_css:
+  - stylesheets/extra.css
 theme:
   name: material
   font: false

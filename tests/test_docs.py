@@ -20,6 +20,7 @@ from canarm.cliref import markdown as cli_markdown
 from canarm.cliref import page_with_reference
 from canarm.scenario.export import BEGIN, END, markdown_table
 from tests import docs_blocks as db
+from tests import docs_html as db_html
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -85,15 +86,78 @@ def _headings(text: str) -> list[str]:
 
 # ---------------------------------------------------------------- the site
 
-def test_mkdocs_build_strict(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The site, built once with ``mkdocs build --strict`` (which must pass)."""
     pytest.importorskip("material", reason="the docs extra (in the test extra) is not installed")
     pytest.importorskip("mkdocstrings_handlers.python")
-    p = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")],
+    out = tmp_path_factory.mktemp("site") / "site"
+    p = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-4000:]
-    assert (tmp_path / "site" / "index.html").is_file()
-    api = (tmp_path / "site" / "api" / "index.html").read_text()
+    return out
+
+
+def _built(site: Path, name: str) -> Path:
+    """A page of the built site, NAME.html (or NAME/index.html with directory URLs)."""
+    return site / f"{name}.html" if (site / f"{name}.html").is_file() else site / name / "index.html"
+
+
+def test_mkdocs_build_strict(site: Path) -> None:
+    assert (site / "index.html").is_file()
+    api = _built(site, "api").read_text()
     assert "AdaptiveComputedTorque" in api and "update" in api and "run_lockstep" in api  # the docstrings made it
+
+
+def test_the_scenario_reference_renders_every_cell_whole(site: Path) -> None:
+    """Each row of the built key table reads what the schema says: no form cut by Markdown
+    (attr_list took "{channel, nodes, bitrate}" as the cell's attributes), no cell lost."""
+    from canarm.scenario.export import rows
+
+    tables = [t for t in db_html.tables(_built(site, "scenarios")) if t.header == ["key", "default", "form", "meaning"]]
+    assert len(tables) == 1
+    built = tables[0].rows
+    expected = [[c.replace("`", "") for c in (f"`{k}`", d, f, m)] for k, d, f, m in rows()]
+    assert len(built) == len(expected)
+    for got, want in zip(built, expected):
+        assert got == want, f"{want[0]}: the built page reads {got}"
+
+
+def test_no_table_cell_carries_stray_attributes(site: Path) -> None:
+    for page in site.rglob("*.html"):
+        for tag, attrs in db_html.cells(page):
+            stray = {k: v for k, v in attrs if not (k == "style" and (v or "").startswith("text-align:"))}
+            assert not stray, f"{page.relative_to(site)}: <{tag}> with {stray}"
+
+
+def test_every_internal_link_resolves_from_files(site: Path) -> None:
+    """Opened from disk (site/index.html, no server), every link and asset of every page is a
+    file that exists, and every #anchor is an id on its page: a link to a directory would show
+    its listing."""
+    bad = []
+    for page in sorted(site.rglob("*.html")):
+        if page.name == "404.html":  # a server's page for a missing URL, with root-relative links
+            continue
+        for url in db_html.links(page):
+            problem = db_html.resolve(site, page, url)
+            if problem:
+                bad.append(f"{page.relative_to(site)}: {url}: {problem}")
+    assert not bad, "\n".join(bad[:20])
+
+
+def test_the_site_is_wider_and_names_do_not_break() -> None:
+    """The stylesheet that widens the content column and keeps the reference tables' key and
+    flag names whole is in the config and says so."""
+    import yaml
+
+    config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
+    assert config["use_directory_urls"] is False
+    (css,) = config["extra_css"]
+    text = (DOCS / css).read_text()
+    width = re.search(r"\.md-grid\s*\{\s*max-width:\s*([\d.]+)rem", text)
+    assert width and float(width.group(1)) >= 76  # Material's own is 61rem
+    rule = re.search(r"td:first-child code\s*\{([^}]*)\}", text)
+    assert rule and "white-space: nowrap" in rule.group(1) and "word-break: keep-all" in rule.group(1)
 
 
 def test_mkdocs_config_stays_offline() -> None:

@@ -97,9 +97,19 @@ def _text(v: Any) -> str:
 
 
 def _cell(text: str) -> str:
-    """A table cell: ``|`` escaped, and a ``<`` that starts a tag outside code spans (``<p>`` would be HTML)."""
+    """A table cell that renders as ``text`` reads: ``|`` escaped; outside code spans a ``<`` that
+    starts a tag (``<p>`` would be HTML), and ``{`` and ``}`` (Markdown's attr_list takes a
+    cell's ``{channel, nodes_}`` as the cell's HTML attributes, and the text is lost)."""
     parts = text.replace("|", "\\|").split("`")
-    return "`".join(s if i % 2 else re.sub(r"<(?=[A-Za-z/!])", "&lt;", s) for i, s in enumerate(parts))
+    return "`".join(s if i % 2 else re.sub(r"[{}]", lambda m: "\\" + m.group(0),
+                                           re.sub(r"<(?=[A-Za-z/!])", "&lt;", s)) for i, s in enumerate(parts))
+
+
+def rows() -> list[tuple[str, str, str, str]]:
+    """The key table's rows as plain text (key, default, form, meaning): what each cell of the
+    rendered table reads (code spans' backticks aside)."""
+    model = "two_link"
+    return _rows(_root(), "", to_plain(Scenario()), MODELS[model].n_joints, model)
 
 
 def _description(f: mi.Field) -> str:
@@ -145,10 +155,8 @@ def _rows(t: mi.StructType, prefix: str, defaults: Any, n: int, model: str) -> l
 
 def markdown_table() -> str:
     """The Scenarios page's table of every scenario key: default, expected form, meaning."""
-    model = "two_link"
-    n = MODELS[model].n_joints
     lines = ["| key | default | form | meaning |", "|---|---|---|---|"]
-    for key, default, form, desc in _rows(_root(), "", to_plain(Scenario()), n, model):
+    for key, default, form, desc in rows():
         lines.append(f"| `{key}` | {_cell(default)} | {_cell(form)} | {_cell(desc)} |")
     return "\n".join(lines)
 
