@@ -152,8 +152,9 @@ def _rt_args(p: argparse.ArgumentParser) -> None:
                    help="no host probe beside the loop (then missed cycles are not told apart into host and own, "
                         "and the verdict counts them all as canarm's)")
     p.add_argument("--strict", action="store_true",
-                   help="the drives' watchdogs fault, as real drives' do (drive.watchdogs: enforce); by default "
-                        "a real-time run records each expiry and ends with a host verdict")
+                   help="the drives' watchdogs fault, as real drives' do (drive.watchdogs: enforce), and a "
+                        "'NOT fit' verdict is exit status 3 (a CI gate); by default a real-time run records each "
+                        "expiry and ends with a host verdict")
 
 
 def make_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,8 @@ from pathlib import Path
 EXIT_OK = 0
 EXIT_RUN_FAILED = 1
 EXIT_USAGE = 2
+#: --strict on a real-time run whose verdict is "NOT fit" (a CI gate; 2 stays a user's mistake).
+EXIT_NOT_FIT = 3
 EXIT_INTERRUPTED = 130
 
 

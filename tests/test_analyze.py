@@ -42,6 +42,7 @@ def _one_line_exit_2(capsys: pytest.CaptureFixture, argv: list[str], needle: str
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err, err
+    assert err.startswith("canarm: error: "), err  # one prefix for every command's errors
     return err
 
 
@@ -51,6 +52,22 @@ def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lockstep") / "run"
     assert main(["run", "paper", "--duration", "2", "--out", str(out), "--quiet", "--no-plots", "--mcap"]) == 0
     return out
+
+
+def test_a_lockstep_bus_log_says_simulated_time_has_no_latency(lockstep_run: Path, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture) -> None:
+    """Every frame of a lockstep cycle has its SYNC's time: the summary and the report say the
+    capture is on simulated time instead of printing latencies of 0.0 and a '-'."""
+    from canarm.analyze.report import SIMULATED_TIME
+
+    capsys.readouterr()
+    assert main(["analyze", str(lockstep_run / "bus.log"), "paper", "--out", str(tmp_path), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    (b,) = json.loads((tmp_path / "report.json").read_text())["buses"]
+    assert b["simulated_time"] is True and b["rtt_us"]["max"] == 0.0
+    assert f"latencies: none measured — {SIMULATED_TIME}" in printed
+    assert "lockstep" in SIMULATED_TIME and "rtt" not in printed and "command latency" not in printed
+    assert "p50 0.0/0.0" not in printed and "TPDO 0 missing;" in printed
 
 
 def test_lockstep_bus_log_frame_counts_and_load_equal_the_runs_report(lockstep_run: Path, tmp_path: Path) -> None:
@@ -216,6 +233,7 @@ def test_realtime_bus_log_agrees_with_the_runs_timing_report(tmp_path: Path) -> 
     r = _analyze(out / "bus.log", tmp_path / "a", "paper", "--cycles")
     (b,) = r["buses"]
     tol = 1.001
+    assert b["simulated_time"] is False  # a real-time bus.log has latencies
     # SYNC: |interval - period| of the wake-ups, the run's period_error_us
     pe, sj = t["period_error_us"], b["sync_jitter_us"]
     assert sj["n"] == pe["n"]

@@ -305,7 +305,9 @@ def test_strict_faults_on_a_20_ms_stall_and_record_gives_a_verdict(tmp_path: Pat
     faults = _events(strict, "drive_fault")
     assert faults and all("RPDO_TIMEOUT" in e["detail"] for e in faults), faults
     assert not _events(strict, "watchdog_would_fault")
-    assert strict["status"] == "stopped" and strict["_rc"] == 1, (strict["status"], strict["error"])
+    # the RPDO1 gap the drives faulted on makes the verdict NOT fit: --strict's exit status 3
+    assert strict["status"] == "stopped" and strict["verdict"]["fit"] is False, (strict["status"], strict["error"])
+    assert strict["_rc"] == 3
     capsys.readouterr()
     rec = _rt(tmp_path, "record", *STALL)
     printed = capsys.readouterr().out

@@ -70,12 +70,16 @@ def test_plant_events_are_sorted() -> None:
 
 
 @pytest.mark.parametrize("override,message", [
-    ("controller.kp=abc", "controller.kp[0]: expected a number, got 'abc'"),
+    ("controller.kp=[1, abc]", "controller.kp[1]: expected a number, got 'abc'"),
     ("controller.kp=[1, 2, 3]", "controller.kp: expected a list of 2 values (one per joint), got [1, 2, 3]"),
-    ("timing.rate_hz=0", "timing.rate_hz: expected a number >= 1 <= 100000, got 0"),
+    ("timing.rate_hz=0", "timing.rate_hz: expected a number from 1 to 100000, got 0"),
+    # a single value for every joint is named by the key the user wrote, not by [0]
+    ("controller.kp=fast", "controller.kp: expected a number (a single value: every joint), got 'fast'"),
+    ("drive.position_limits_rad=5", "drive.position_limits_rad: expected [low, high] (a single value: every joint), got 5"),
     ("timing.mode=fast", "timing.mode: expected one of lockstep, realtime, got 'fast'"),
     ("plant.m2=.nan", "plant.m2: expected a number > 0, got nan"),
-    ("seed=1.5", "seed: expected an integer >= 0 <= 9.22337e+18, got 1.5"),
+    ("seed=1.5", "seed: expected an integer from 0 to 9223372036854775807, got 1.5"),
+    ("bus.bitrate=0", "bus.bitrate: expected an integer from 1 to 8000000, got 0"),
     ("bus.nodes=[1, 1]", "bus.nodes: expected distinct node ids, got [1, 1]"),
     ("bus.nodes=[1]", "bus.nodes: expected a list of 2 node ids (1..127), one per joint of the two_link arm, got [1]"),
     ("controller=3", "controller: expected a mapping, got 3"),
@@ -219,3 +223,16 @@ def test_a_set_override_of_one_drives_key_keeps_the_files_other_keys_of_that_gro
     assert s.drives["default"].expect.vendor_id == 0xA0C3E
     assert s.drives["default"].heartbeat_consumer_ms == 100
     assert s.drives["2"].sdo_timeout_ms == 900 and s.drives["2"].sdo_retries == 3
+
+
+def test_an_unknown_scenario_name_points_to_the_list_and_the_closest_name(capsys: pytest.CaptureFixture) -> None:
+    from canarm.cli import main
+
+    assert main(["run", "papper"]) == 2
+    err = capsys.readouterr().err
+    assert err == ("canarm: error: scenario 'papper': no such file, and no packaged scenario of that name "
+                   "(canarm scenarios lists them; did you mean 'paper'?)\n")
+    assert main(["validate", "faults/link-cat"]) == 2
+    assert "did you mean 'faults/link-cut'?" in capsys.readouterr().err
+    assert main(["run", "xyzzy"]) == 2
+    assert capsys.readouterr().err.endswith("(canarm scenarios lists them)\n")

@@ -24,6 +24,7 @@ from .buses import IN_PROCESS_INTERFACES, check_interface, log_channel, open_bus
 from .drives import SimProcess, SimThread
 from .loop import Stopper, feedback_wait_ns, spin_ns
 from .scheduler import RealtimeSettings, default_cpus
+from .remedies import context, with_remedies
 from .verdict import STALL_EDGES_MS, gap_summary, host_verdict, long_cut_s
 from ..run.setup import build
 from ..scenario import Scenario
@@ -86,6 +87,7 @@ def check_host(s: Scenario, seconds: float, out_dir: Path, *, rt: bool = True, p
     verdict = host_verdict(rate, streams, [echo_gaps] if echo_gaps else [], k, t_wd,
                            source="the floors: wake-up intervals and the echo responder's request gaps",
                            basis=(sim or {}).get("gaps", {}).get("basis"))
+    verdict = with_remedies(verdict, context(interface, settings))
     hist = np.sum([g["stall_histogram"]["counts"] for g in streams], axis=0).tolist()
     return {
         "rate_hz": rate,

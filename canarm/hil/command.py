@@ -21,7 +21,7 @@ from ..run.report import summary_table, write_json
 from ..scenario.capacity import bus_loads
 from ..run.setup import build
 from ..scenario import Scenario
-from ..usage import EXIT_INTERRUPTED, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir
+from ..usage import EXIT_INTERRUPTED, EXIT_NOT_FIT, EXIT_OK, EXIT_RUN_FAILED, EXIT_USAGE, UsageError, out_dir
 
 
 def rt_options(args: argparse.Namespace, s: Scenario, progress: object) -> RealtimeOptions:
@@ -128,9 +128,22 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
     files = "report.json, report.md, timing.csv, trace.csv, bus.log" + (", sim.json" if with_sim else "") \
         + (", run.mcap" if mcap else "") + (", plots" if plots else "")
     print(f"outputs: {out}/ ({files})")
-    if result.status == "interrupted":
+    strict = getattr(args, "strict", False)
+    rc = exit_status(result.status, report.get("verdict"), strict)
+    if rc == EXIT_NOT_FIT:
+        print(f"canarm: the verdict is NOT fit (--strict): exit {EXIT_NOT_FIT}", file=sys.stderr)
+    return rc
+
+
+def exit_status(status: str, verdict: dict | None, strict: bool) -> int:
+    """A real-time run's exit status: 130 interrupted; with ``--strict``, 3 when the verdict is
+    "NOT fit" (a CI gate: a run on an unfit host fails it, whether or not a drive faulted);
+    else 0 completed, 1 stopped or failed.  (2, a user's mistake, is raised before the run.)"""
+    if status == "interrupted":
         return EXIT_INTERRUPTED
-    return EXIT_OK if result.status == "completed" else EXIT_RUN_FAILED
+    if strict and verdict is not None and verdict.get("fit") is False:
+        return EXIT_NOT_FIT
+    return EXIT_OK if status == "completed" else EXIT_RUN_FAILED
 
 
 def control(args: argparse.Namespace, s: Scenario) -> int:

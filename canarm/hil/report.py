@@ -22,6 +22,7 @@ from .buses import BALANCED_KINDS, FROM_CONTROLLER
 from .loop import ControlRun
 from .probe import attribute, probe_summary
 from .scheduler import settings_line
+from .remedies import context, with_remedies
 from .verdict import run_verdict
 
 PLOT_FILES = ("timing_period_error.png", "timing_rtt.png")
@@ -211,6 +212,8 @@ def build_realtime_report(run: ControlRun, s: Scenario, sim: Mapping[str, Any] |
     report["verdict"] = run_verdict(s.timing.rate_hz, sim.get("gaps") if sim else None, d.sync_timeout_periods,
                                     d.rpdo_timeout_ms / 1e3, t_offset_s=shift,  # times on the run's bus time
                                     missed=report["timing"]["missed"])
+    report["verdict"] = with_remedies(report["verdict"],
+                                      context(s.bus.interface, report["timing"]["realtime_settings"]["controller"]))
     return report
 
 
