@@ -238,3 +238,99 @@ def _running(pid: int) -> bool:
         return stat.read_text().rsplit(") ", 1)[1][0] != "Z"
     except FileNotFoundError:
         return False
+
+
+# ---------------------------------------------------------------- what the figures show (objects, not pixels)
+
+@pytest.fixture(scope="module")
+def tailed(tmp_path_factory: pytest.TempPathFactory) -> RunResult:
+    """A run whose last output.tail_s is a part of it, as in the default run (5 s of 30)."""
+    s = scenario.load("paper", ["timing.duration_s=8", "output.tail_s=2", "output.plots=false"])
+    result = run_lockstep(s, tmp_path_factory.mktemp("tailed"))
+    assert result.status == "completed"
+    return result
+
+
+def _labels(ax) -> list[str]:
+    return [x for x in ax.get_legend_handles_labels()[1]]
+
+
+def test_the_servo_error_is_in_mrad_with_a_panel_on_the_last_tail_s(tailed: RunResult) -> None:
+    from canarm.run.plots import servo_error_figure, tail_rms
+
+    fig = servo_error_figure(tailed)
+    axes = fig.axes
+    n = tailed.error_rad.shape[1]
+    assert len(axes) == 2 * n  # per joint: the whole run, and its tail
+    rms, tail_s = tail_rms(tailed)
+    assert tail_s == pytest.approx(2.0)
+    end = len(tailed.t_s) * tailed.setup.period_s
+    for j in range(n):
+        whole, tail = axes[2 * j], axes[2 * j + 1]
+        assert whole.get_ylabel() == tail.get_ylabel() == f"e{j + 1} (mrad)"
+        assert whole.get_xlim() == (0.0, pytest.approx(end))
+        assert tail.get_xlim() == (pytest.approx(end - 2.0), pytest.approx(end))
+        e_mrad = tailed.error_rad[:, j] * 1e3
+        (line,) = [x for x in whole.lines if x.get_label().startswith(f"e{j + 1}")]
+        assert np.max(np.abs(line.get_ydata())) == pytest.approx(np.max(np.abs(e_mrad)))  # mrad, not rad
+        # the RMS as the terminal prints it ("RMS ... (mrad): e1 0.1471"), in the legend and the tail's title
+        shown = f"{rms[j] * 1e3:.4f} mrad"
+        assert f"RMS last 2 s: {shown}" in line.get_label() and f"RMS {shown}" in tail.get_title()
+        # the tail's own scale: its data, not the first transient's
+        k = int(round(2.0 / tailed.setup.period_s))
+        peak = np.max(np.abs(e_mrad[-k:]))
+        lo, hi = tail.get_ylim()
+        assert lo <= -peak and hi >= peak and hi <= 1.2 * peak
+        assert whole.get_ylim()[1] - whole.get_ylim()[0] > 2 * (hi - lo)  # the transient is larger
+        assert "rad)" not in " ".join([whole.get_ylabel(), tail.get_ylabel(), *_labels(whole)]).replace("mrad", "")
+
+
+def test_figures_7_and_8_are_in_mrad_with_the_tail_inset(tailed: RunResult, tmp_path: Path) -> None:
+    from canarm.run.plots import _error_figure, _Single
+
+    panel = _Single()
+    _error_figure(panel.ax, tmp_path / "e1.png", tailed, 0, 7, "sub")
+    ax = panel.ax
+    assert ax.get_ylabel() == "e1 (mrad)" and "(mrad)" in ax.get_title()
+    (inset,) = ax.child_axes
+    end = len(tailed.t_s) * tailed.setup.period_s
+    assert inset.get_xlim() == (pytest.approx(end - 2.0), pytest.approx(end)) and "last 2 s" in inset.get_title()
+    panel.save(tmp_path / "e1.png")
+    assert ax.child_axes == []  # the reused panel starts afresh
+
+
+def test_every_estimate_panel_has_truth_bounds_estimate_and_limits_from_its_data(tailed: RunResult) -> None:
+    from canarm.run.plots import estimates_figure
+
+    fig = estimates_figure(tailed, range(len(tailed.setup.names)), "t")
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(panels) == len(tailed.setup.names)
+    elements = None
+    for j, ax in enumerate(panels):
+        labels = _labels(ax)
+        kinds = [x.split(" of ")[0].split(" (")[0].replace(f" {tailed.setup.names[j]}", "") for x in labels]
+        elements = elements or kinds
+        assert kinds == elements == ["estimate", "true", "outside the bounds [l, h]", "reset at l − δ, h + δ"]
+        est, true = tailed.estimates[:, j], tailed.true_parameters[:, j]
+        y0, y1 = ax.get_ylim()
+        lo_d, hi_d = min(est.min(), true.min()), max(est.max(), true.max())
+        assert y0 < lo_d and y1 > hi_d  # the whole estimate and the truth
+        assert (y1 - y0) <= 1.5 * max(hi_d - lo_d, 0.1 * max(abs(lo_d), abs(hi_d)))  # no far bound flattens it
+        shown = {round(y, 9) for line in ax.lines for y in np.atleast_1d(line.get_ydata())
+                 if len(np.unique(line.get_ydata())) == 1}
+        notes = " ".join(t.get_text() for t in ax.texts)
+        for name, bound in (("l", tailed.setup.low[j]), ("h", tailed.setup.high[j])):
+            if y0 <= bound <= y1:
+                assert round(bound, 9) in shown, (tailed.setup.names[j], name, bound)
+            else:
+                assert f"{name} = {bound:g}" in notes, (tailed.setup.names[j], notes)
+        assert ax.get_ylabel().startswith(tailed.setup.names[j]) and ax.get_xlabel() in ("t (s)", "")
+
+
+def test_the_baseline_comparison_is_in_mrad(runs: tuple[RunResult, RunResult]) -> None:
+    from canarm.run.plots import comparison_figure
+
+    fig = comparison_figure(*runs)
+    ylabels = [ax.get_ylabel() for ax in fig.axes]
+    assert ylabels.count("e1 (mrad)") == 1 and ylabels.count("|e2| (mrad)") == 1
+    assert all("mrad" in x for ax in fig.axes[:2] for x in _labels(ax) if "RMS last" in x)

@@ -168,6 +168,8 @@ class _Single:
         ax = self.ax
         for artist in [*ax.lines, *ax.patches, *ax.texts, *ax.collections]:
             artist.remove()
+        for inset in list(ax.child_axes):  # figures 7–8's tail inset
+            inset.remove()
         if ax.legend_ is not None:
             ax.legend_.remove()
         ax.set(title="", xlabel="", ylabel="")
@@ -190,29 +192,57 @@ def _events(ax: Axes, result: RunResult, text: bool = True) -> None:
                     ha="left", va="bottom", fontsize=8, color="0.3")
 
 
-def _estimate(ax: Axes, result: RunResult, j: int, bounds: bool = False) -> None:
-    """Estimate of parameter ``j`` against its true value; with ``bounds``, the known bounds
-    [l, h] marked (outside shaded) and the reset thresholds l − δ, h + δ dashed."""
+#: How far beyond the estimate's and the true value's range an estimate panel reaches, as a
+#: share of that range: a bound inside it is drawn where it is, one outside it is named at the edge.
+ESTIMATE_MARGIN = 0.15
+
+
+OUTSIDE = "outside the bounds [l, h]"
+RESET = "reset at l − δ, h + δ"
+
+
+def _estimate_handles(ax: Axes) -> list:
+    """The legend handles of an estimate panel, in the order estimate, true, bounds, reset."""
+    handles, labels = ax.get_legend_handles_labels()
+    order = [next(i for i, x in enumerate(labels) if x.startswith(p)) for p in ("estimate", "true", OUTSIDE, RESET)]
+    return [handles[i] for i in order]
+
+
+def estimate_limits(est: np.ndarray, true: np.ndarray) -> tuple[float, float]:
+    """The y-range of an estimate panel: the estimate and the true value, with a margin, the
+    same rule on every panel (a bound far from both does not flatten the curve)."""
+    lo = float(min(np.min(est), np.min(true)))
+    hi = float(max(np.max(est), np.max(true)))
+    span = max(hi - lo, 0.1 * max(abs(lo), abs(hi)), 1e-6)
+    return lo - ESTIMATE_MARGIN * span, hi + ESTIMATE_MARGIN * span
+
+
+def _estimate(ax: Axes, result: RunResult, j: int) -> None:
+    """Estimate of parameter ``j`` against its true value, with its known bounds [l, h] (outside
+    shaded) and the reset thresholds l − δ, h + δ (dashed): the same elements on every estimate
+    panel.  A bound beyond the panel's range (`estimate_limits`) is named at that edge."""
     name = result.setup.names[j]
     t = result.t_s
     est, true = result.estimates[:, j], result.true_parameters[:, j]
     ax.plot(*decimate(t, est, _points(ax)), label=f"estimate of {name}", **_EST)
     ax.step(*steps(t, true), where="post", label=f"true {name}", **_TRUE)
-    if bounds:
-        c = result.setup.scenario.controller
-        lo, hi = result.setup.low[j], result.setup.high[j]
-        d = c.delta
-        y0, y1 = ax.get_ylim()  # the data's own range
-        far = 1e3 * (abs(lo) + abs(hi) + 1.0)  # "infinitely" beyond the bounds; ylim is set below
-        ax.axhspan(lo - far, lo, color="C3", alpha=0.1, lw=0, label="outside bounds [l, h]")
-        ax.axhspan(hi, hi + far, color="C3", alpha=0.1, lw=0)
-        for y in (lo - d, hi + d):
-            ax.axhline(y, color="C3", ls="--", lw=0.8)
-        ax.plot([], [], color="C3", ls="--", lw=0.8, label="reset at l − δ, h + δ")
-        # Show a threshold when the estimate comes near it; a far one would flatten the curve.
-        near = y1 - y0
-        ax.set_ylim(min(y0, lo - 1.5 * d) if lo - d > y0 - near else y0,
-                    max(y1, hi + 1.5 * d) if hi + d < y1 + near else y1)
+    y0, y1 = estimate_limits(est, true)
+    d = result.setup.scenario.controller.delta
+    lo, hi = float(result.setup.low[j]), float(result.setup.high[j])
+    for bound, side in ((lo, -1), (hi, 1)):
+        if not np.isfinite(bound):
+            continue
+        far = bound + side * 1e3 * (abs(y1 - y0) + abs(bound) + 1.0)  # "infinitely" beyond; ylim is set below
+        ax.axhspan(*sorted((bound, far)), color="C3", alpha=0.1, lw=0)
+        ax.axhline(bound, color="C3", lw=0.8)
+        ax.axhline(bound + side * d, color="C3", ls="--", lw=0.8)
+        if not y0 <= bound <= y1:
+            ax.text(0.995, 0.98 if side > 0 else 0.02, f"{'h' if side > 0 else 'l'} = {bound:g} "
+                    f"{'above' if side > 0 else 'below'}", transform=ax.transAxes, ha="right",
+                    va="top" if side > 0 else "bottom", fontsize=8, color="C3")
+    ax.fill_between([], [], color="C3", alpha=0.1, lw=0, label=OUTSIDE)
+    ax.plot([], [], color="C3", ls="--", lw=0.8, label=f"{RESET} (δ = {d:g})")
+    ax.set_ylim(y0, y1)
     _events(ax, result, text=False)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{name} ({unit(name)})")
@@ -248,21 +278,15 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
     groups = getattr(result.setup.model, "groups", None)
     if groups:
         for g in groups:
-            paths.append(_estimates_grid(out_dir / f"estimates_{g.name.replace(':', '_')}.png", result,
-                                         range(g.start, g.stop), f"{g.name}: estimates vs true values — {sub}"))
+            paths.append(_save(estimates_figure(result, range(g.start, g.stop),
+                                                f"{g.name}: estimates vs true values — {sub}"),
+                               out_dir / f"estimates_{g.name.replace(':', '_')}.png"))
     else:
-        paths.append(_estimates_grid(out_dir / "estimates.png", result, range(len(names)),
-                                     f"Parameter estimates vs true values — {sub}"))
+        paths.append(_save(estimates_figure(result, range(len(names)), f"Parameter estimates vs true values — {sub}"),
+                           out_dir / "estimates.png"))
 
-    # Every joint's servo error.
-    h = 2.4 * n + 0.9
-    fig = _figure(9, h, left=0.11, right=0.97, top=1 - 0.45 / h, bottom=0.5 / h, hspace=0.12)
-    axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
-    for j, ax in enumerate(axes):
-        _error_axes(ax, result, j)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle(f"Servo error — {sub}", fontsize=11)
-    paths.append(_save(fig, out_dir / "servo_error.png"))
+    # Every joint's servo error, the whole run and its last tail_s.
+    paths.append(_save(servo_error_figure(result), out_dir / "servo_error.png"))
 
     if baseline is not None and len(baseline.t_s) >= 2:
         paths.append(_comparison(out_dir / "baseline_comparison.png", result, baseline))
@@ -270,23 +294,30 @@ def write_plots(out_dir: Path, result: RunResult, baseline: RunResult | None = N
 
 
 def _parameter_figure(ax: Axes, path: Path, result: RunResult, name: str, num: int, sub: str) -> Path:
-    """Figures 3–6 on ``ax``: one estimate against its true value."""
-    _estimate(ax, result, result.setup.names.index(name))
-    ax.legend(loc="best")
-    ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)})\n{sub}", fontsize=10, y=1.0)
+    """Figures 3–6 on ``ax``: one estimate against its true value, with its bounds."""
+    j = result.setup.names.index(name)
+    _estimate(ax, result, j)
+    d = result.setup.scenario.controller.delta
+    ax.legend(_estimate_handles(ax), ["estimate", "true value", OUTSIDE, f"{RESET} (δ = {d:g})"],
+              loc="best", fontsize=8)
+    lo, hi = result.setup.low[j], result.setup.high[j]
+    ax.set_title(f"Figure {num} — estimate of {name} ({unit(name)}),  bounds [{lo:g}, {hi:g}]\n{sub}",
+                 fontsize=10, y=1.0)
     return path
 
 
 def _error_figure(ax: Axes, path: Path, result: RunResult, j: int, num: int, sub: str) -> Path:
-    """Figures 7–8 on ``ax``: the servo error of joint ``j``."""
+    """Figures 7–8 on ``ax``: the servo error of joint ``j``, with its last ``tail_s`` inset."""
     _error_axes(ax, result, j)
+    _tail_axes(ax.inset_axes(INSET), result, j, inset=True)
     ax.set_xlabel("t (s)")
-    ax.set_title(f"Figure {num} — servo error e{j + 1} (rad)\n{sub}", fontsize=10, y=1.0)
+    ax.set_title(f"Figure {num} — servo error e{j + 1} (mrad)\n{sub}", fontsize=10, y=1.0)
     return path
 
 
-def _estimates_grid(path: Path, result: RunResult, indices: Sequence[int], title: str) -> Path:
-    """Estimates ``indices`` in a two-column grid, each with its bounds and reset thresholds."""
+def estimates_figure(result: RunResult, indices: Sequence[int], title: str) -> Figure:
+    """Estimates ``indices`` in a two-column grid, each panel with its true value, its bounds
+    and reset thresholds (`_estimate`)."""
     names = result.setup.names
     c = result.setup.scenario.controller
     idx = list(indices)
@@ -297,30 +328,81 @@ def _estimates_grid(path: Path, result: RunResult, indices: Sequence[int], title
     fig = _figure(11, h, left=0.07, right=0.98, top=1 - 0.65 / h, bottom=0.75 / h, hspace=0.3, wspace=0.2)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False).ravel()
     for k, j in enumerate(idx):
-        _estimate(axes[k], result, j, bounds=True)
+        _estimate(axes[k], result, j)
         lo, hi = result.setup.low[j], result.setup.high[j]
         axes[k].set_title(f"{names[j]} ({unit(names[j])}),  bounds [{lo:g}, {hi:g}]", fontsize=10, y=1.0)
         if k < r - cols:
             axes[k].set_xlabel("")
     for ax in axes[r:]:
         ax.set_visible(False)
-    handles, _ = axes[0].get_legend_handles_labels()
+    handles = _estimate_handles(axes[0])
     labels = ["estimate", "true value", "outside the bounds [l, h]", f"reset thresholds l − δ, h + δ (δ = {c.delta:g})"]
     fig.legend(handles, labels, loc="lower center", ncol=4, frameon=False)
     fig.suptitle(title, fontsize=11)
-    return _save(fig, path)
+    return fig
+
+
+#: The servo error in the unit the terminal and report.md give it.
+MRAD = 1e3
+#: Where figures 7–8 put their last-``tail_s`` inset (axes fraction: x, y, width, height).
+INSET = (0.62, 0.56, 0.36, 0.36)
+
+
+def servo_error_figure(result: RunResult) -> Figure:
+    """Every joint's servo error in mrad: the whole run (the last ``tail_s`` shaded) beside that
+    last ``tail_s`` on its own scale, where the steady state the summary's RMS measures shows."""
+    n = result.error_rad.shape[1]
+    h = 2.4 * n + 0.9
+    fig = _figure(11, h, left=0.08, right=0.98, top=1 - 0.45 / h, bottom=0.5 / h, hspace=0.32, wspace=0.18)
+    grid = fig.add_gridspec(n, 2, width_ratios=(2.6, 1.0))
+    for j in range(n):
+        ax = fig.add_subplot(grid[j, 0], sharex=fig.axes[0] if j else None)
+        _error_axes(ax, result, j)
+        _tail_axes(fig.add_subplot(grid[j, 1]), result, j)
+        if j < n - 1:
+            ax.tick_params(labelbottom=False)
+    fig.axes[-2].set_xlabel("t (s)")
+    fig.axes[-1].set_xlabel("t (s)")
+    fig.suptitle(f"Servo error — {_subtitle(result)}", fontsize=11)
+    return fig
 
 
 def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
-    """Servo error of joint ``j`` with its tail RMS in the legend."""
+    """Servo error of joint ``j`` (mrad) with its tail RMS in the legend, as the summary gives
+    it, and the tail window shaded."""
     rms, tail_s = tail_rms(result)
-    ax.plot(*decimate(result.t_s, result.error_rad[:, j], _points(ax)), color=_ADAPT, lw=1.0,
-            label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms[j]:.2e} rad)")
+    end = _duration(result)
+    ax.plot(*decimate(result.t_s, result.error_rad[:, j] * MRAD, _points(ax)), color=_ADAPT, lw=1.0,
+            label=f"e{j + 1}  (RMS last {tail_s:g} s: {rms[j] * MRAD:.4f} mrad)")
     ax.axhline(0.0, color="k", lw=0.6, zorder=0)
+    ax.axvspan(end - tail_s, end, color="0.5", alpha=0.12, lw=0)
     _events(ax, result)
-    ax.set(ylabel=f"e{j + 1} (rad)", xlim=(0.0, _duration(result)))
+    ax.set(ylabel=f"e{j + 1} (mrad)", xlim=(0.0, end))
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right")
+    ax.legend(loc="lower right", fontsize=8)
+
+
+def _tail_axes(ax: Axes, result: RunResult, j: int, inset: bool = False) -> None:
+    """The last ``tail_s`` of joint ``j``'s servo error (mrad) on a scale of its own, its RMS
+    as a band of ± RMS."""
+    rms, tail_s = tail_rms(result)
+    end = _duration(result)
+    k = max(1, int(round(tail_s / result.setup.period_s)))
+    t, e = result.t_s[-k:], result.error_rad[-k:, j] * MRAD
+    ax.plot(*decimate(t, e, _points(ax)), color=_ADAPT, lw=0.8)
+    r = float(rms[j] * MRAD)
+    ax.axhspan(-r, r, color=_ADAPT, alpha=0.12, lw=0)
+    ax.axhline(0.0, color="k", lw=0.6, zorder=0)
+    peak = float(np.max(np.abs(e))) if e.size else 0.0
+    ax.set_ylim(-1.1 * peak if peak > 0 else -1.0, 1.1 * peak if peak > 0 else 1.0)
+    ax.set_xlim(end - tail_s, end)
+    ax.grid(True, alpha=0.3)
+    if inset:
+        ax.tick_params(labelsize=7)
+        ax.set_title(f"last {tail_s:g} s (mrad), ± RMS", fontsize=8, y=1.0)
+    else:
+        ax.set_ylabel(f"e{j + 1} (mrad)")
+        ax.set_title(f"last {tail_s:g} s: RMS {r:.4f} mrad (band ± RMS)", fontsize=9, y=1.0)
 
 
 def moving_rms(e: np.ndarray, window: int) -> np.ndarray:
@@ -333,8 +415,12 @@ def moving_rms(e: np.ndarray, window: int) -> np.ndarray:
 
 
 def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
-    """Adaptive vs non-adaptive servo error per joint: linear on top; below, on a log scale,
-    |e| (faint) and its RMS over a centred window (bold), so a 100x gap reads at a glance."""
+    return _save(comparison_figure(result, baseline), path)
+
+
+def comparison_figure(result: RunResult, baseline: RunResult) -> Figure:
+    """Adaptive vs non-adaptive servo error per joint (mrad): linear on top; below, on a log
+    scale, |e| (faint) and its RMS over a centred window (bold), so a 100x gap reads at a glance."""
     n = result.error_rad.shape[1]
     tail_s = tail_rms(result)[1]
     window_s = min(0.5, _duration(result) / 20)  # RMS window of the log panel
@@ -348,8 +434,9 @@ def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
         for run, label, color in runs:
             t, e = run.t_s, run.error_rad[:, j]
             rms, run_tail_s = tail_rms(run)
+            e = e * MRAD
             lin.plot(*decimate(t, e, _points(lin)), color=color, lw=1.0,
-                     label=f"{label}: RMS last {run_tail_s:g} s = {rms[j]:.2e} rad")
+                     label=f"{label}: RMS last {run_tail_s:g} s = {rms[j] * MRAD:.4f} mrad")
             log.plot(*peaks(t, np.abs(e), columns(log)), color=color, lw=0.6, alpha=0.3)
             w = max(1, int(round(window_s / run.setup.period_s)))
             m = moving_rms(e, w)
@@ -362,14 +449,14 @@ def _comparison(path: Path, result: RunResult, baseline: RunResult) -> Path:
             ax.grid(True, alpha=0.3)
             ax.set_xlim(0.0, t_end)
         lin.axhline(0.0, color="k", lw=0.6, zorder=0)
-        lin.set_ylabel(f"e{j + 1} (rad)")
+        lin.set_ylabel(f"e{j + 1} (mrad)")
         lin.legend(title=f"joint {j + 1}", loc="lower center", bbox_to_anchor=(0.5, 1.0), fontsize=8, frameon=False)
         log.set_yscale("log", nonpositive="mask")
         log.yaxis.set_minor_locator(NullLocator())  # minor log ticks: many, slow, not needed
-        log.set(xlabel="t (s)", ylabel=f"|e{j + 1}| (rad)")
+        log.set(xlabel="t (s)", ylabel=f"|e{j + 1}| (mrad)")
         if np.isfinite(floor):
             log.set_ylim(bottom=max(log.get_ylim()[0], floor / 10))
         log.legend(loc="lower left", fontsize=8)
     fig.suptitle(f"Adaptive vs non-adaptive computed torque — scenario {result.setup.scenario.name!r}"
                  f"  (shaded: last {tail_s:g} s)", fontsize=11)
-    return _save(fig, path)
+    return fig
