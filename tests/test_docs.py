@@ -309,3 +309,58 @@ def _check_plots(cwd: Path, first_run: str) -> None:
     db.compose(cwd / run_dir / "estimates.png", cwd / run_dir / "servo_error.png", cwd / "default-run.png")
     assert (cwd / "default-run.png").read_bytes() == (img / "default-run.png").read_bytes(), \
         "docs/img/default-run.png is stale: run scripts/docs-outputs"
+
+
+# ---------------------------------------------------------------- what a newcomer reads first
+
+def _table(text: str, header: str) -> list[list[str]]:
+    """The rows of the Markdown table whose header row starts with ``header``."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split(" | ")])
+    return rows
+
+
+def test_the_home_page_leads_to_every_part_of_the_site() -> None:
+    """The home page's "What you can do" table links every top-level entry of the nav (a
+    section by its first page): canarm analyze's page included."""
+    import yaml
+
+    nav = yaml.safe_load((ROOT / "mkdocs.yml").read_text())["nav"]
+    tops = []
+    for entry in nav:
+        (value,) = entry.values()
+        first = value[0] if isinstance(value, list) else value
+        tops.append(first if isinstance(first, str) else next(iter(first.values())))
+    table = "\n".join(" ".join(r) for r in _table((DOCS / "index.md").read_text(), "| you want to |"))
+    for page in tops:
+        if page != "index.md":
+            assert f"]({page})" in table, f"the home page's table has no row for {page}"
+    assert "`canarm analyze`" in table
+
+
+def test_the_extras_table_is_pyprojects() -> None:
+    """Getting started's extras table lists every extra of pyproject.toml, and the `test` row
+    names exactly the extras whose requirements `test` installs."""
+    import tomllib
+
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    rows = {r[0].strip("`"): r for r in _table((DOCS / "getting-started.md").read_text(), "| extra |")}
+    assert set(rows) == set(extras)
+    test = set(extras["test"])
+    named = set(re.findall(r"`(\w+)`", rows["test"][2]))
+    assert named == {name for name, reqs in extras.items() if name != "test" and set(reqs) <= test}
+    assert named == set(extras) - {"test"}, "the test extra no longer installs every other extra"
+    own = {re.split(r"[<>=\[]", r)[0] for r in test - {x for n in named for x in extras[n]}}
+    for req in own:
+        assert req in rows["test"][2], f"the test row does not name {req}"
+    assert "mcap" in rows and "--mcap" in rows["mcap"][1]
+
+
+def test_the_cli_reference_reads_as_prose() -> None:
+    ref = cli_markdown()
+    assert not re.search(r"in about --\w", ref), "a help text names a flag where it means a time"
