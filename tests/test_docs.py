@@ -26,7 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 #: The pages whose shell and Python blocks all run in a test (or say why not).
-TESTED = [README, DOCS / "getting-started.md", DOCS / "real-drives.md", DOCS / "api.md", DOCS / "realtime.md"]
+TESTED = [README, DOCS / "getting-started.md", DOCS / "real-drives.md", DOCS / "api.md", DOCS / "realtime.md",
+          DOCS / "realtime-timing.md"]
 QUICK_START = ("python3 -m venv .venv && .venv/bin/pip install . && .venv/bin/canarm run\n"
                ".venv/bin/pip install '.[test]' && .venv/bin/python -m pytest")
 
