@@ -17,6 +17,9 @@ theme:
   font: false
   features:
     - navigation.sections
+    # the page's table of contents in the left sidebar: the content column gets the right one's
+    # width (the plan output, the key tables and the YAML comments are ~120 characters wide)
+    - toc.integrate
     - navigation.top
     - navigation.footer
     - search.highlight

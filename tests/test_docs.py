@@ -153,6 +153,7 @@ def test_the_site_is_wider_and_names_do_not_break() -> None:
 
     config = yaml.safe_load((ROOT / "mkdocs.yml").read_text())
     assert config["use_directory_urls"] is False
+    assert "toc.integrate" in config["theme"]["features"]  # the right sidebar's width goes to the content
     (css,) = config["extra_css"]
     text = (DOCS / css).read_text()
     width = re.search(r"\.md-grid\s*\{\s*max-width:\s*([\d.]+)rem", text)
