@@ -167,3 +167,13 @@ def test_the_cli_reference_documents_exit_3() -> None:
     for name in ("run", "control"):
         (strict,) = [a for a in sub.choices[name]._actions if "--strict" in a.option_strings]
         assert "exit status 3" in strict.help, name
+
+
+def test_every_cause_the_verdict_can_name_has_a_remedy() -> None:
+    """The causes the verdict module writes (``"cause": "..."``, and the watchdogs it judges)
+    are REMEDIES' keys: a new cause without a first remedy fails here."""
+    src = (ROOT / "canarm" / "hil" / "verdict.py").read_text()
+    named = set(re.findall(r'"cause": "(\w+)"', src)) | set(re.findall(r'\(\("(\w+)", sync_streams', src)) \
+        | set(re.findall(r'\("(\w+)", rpdo_streams', src))
+    assert {"canarm", "host", "sync", "rpdo"} <= named
+    assert named <= set(REMEDIES), named - set(REMEDIES)

@@ -75,6 +75,10 @@ def _watchdog(kind: str) -> Callable[[Mapping[str, Any], Context], str]:
     return remedy
 
 
+def _unknown(v: Mapping[str, Any], c: Context) -> str:
+    return "no first remedy is known for this cause"  # a cause REMEDIES lacks (tests/test_remedies.py fails)
+
+
 #: The first remedy of each cause.
 REMEDIES: dict[str, Callable[[Mapping[str, Any], Context], str]] = {
     "canarm": _canarm,
@@ -88,13 +92,13 @@ def causes(v: Mapping[str, Any]) -> list[str]:
     """The verdict's causes, in the order its line names them: missed cycles, then watchdogs."""
     out = [f["cause"] for f in (v.get("missed") or {}).get("findings", [])]
     out += [f["watchdog"] for f in v.get("findings", [])]
-    return [c for c in dict.fromkeys(out) if c in REMEDIES]
+    return list(dict.fromkeys(out))
 
 
 def with_remedies(v: dict[str, Any], context: Context) -> dict[str, Any]:
     """``v`` with ``remedies`` (``[{cause, remedy}]``, one per cause) and, when it is not fit,
     its line ending in the first remedy of each cause."""
-    remedies = [{"cause": c, "remedy": REMEDIES[c](v, context)} for c in causes(v)]
+    remedies = [{"cause": c, "remedy": REMEDIES.get(c, _unknown)(v, context)} for c in causes(v)]
     out = {**v, "remedies": remedies}
     if v.get("fit") is False and remedies:
         parts = [f"for {LABELS.get(r['cause'], r['cause'])}, {r['remedy']}" for r in remedies]
