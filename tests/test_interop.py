@@ -120,8 +120,11 @@ def test_configure_only_refuses_a_drive_without_cst(tmp_path: Path) -> None:
                                     "drives": {"default": {"eds": str(eds), "tpdo": ACME_TPDOS}}}))
     out = _configure(tmp_path, path, nodes=[3, 5], eds=eds)
     assert out["returncode"] == 2 and out["stderr"].count("\n") == 1
-    assert out["stderr"] == ("canarm: error: node 3: 0x6502:00 Supported Drive Modes (acme-csp-only.eds) is "
-                             "0x00000180: no cyclic synchronous torque (bit 9), which canarm needs\n")
+    # both nodes lack CST and are commissioned side by side: either may answer first (a busy host
+    # made node 5 the first once)
+    assert re.fullmatch(r"canarm: error: node [35]: 0x6502:00 Supported Drive Modes \(acme-csp-only\.eds\) is "
+                        r"0x00000180: no cyclic synchronous torque \(bit 9\), which canarm needs\n", out["stderr"]), \
+        out["stderr"]
 
 
 # ---------------------------------------------------------------------------- in lockstep
