@@ -88,11 +88,13 @@ class Drive:
     # one receive buffer per synchronous RPDO (by number): the last frame of each since the
     # last SYNC; all of them apply at the SYNC (CANopenNode 301/CO_PDO.c CANrxData per RPDO)
     pending: dict[int, tuple[RpdoSlot, tuple[int, ...]]] = field(default_factory=dict)
-    sdo_pending: bool = False  # an SDO write of a synchronous RPDO's object waits for the SYNC
     limited: bool = False  # the last torque was clamped to 0x6072 (statusword bit 11)
     active_torque_raw: int = 0
     active_torque_Nm: float = 0.0
-    last_rpdo_s: float | None = None
+    # the SYNC watchdog's timer: the last SYNC this node took in pre-operational or
+    # operational, or when it left STOPPED (CANopenNode CO_SYNC_process runs its timer in
+    # pre-operational and operational and zeroes it in STOPPED); None: not armed yet
+    last_sync_s: float | None = None
     error_code: int = 0
     error_register: int = 0
     next_heartbeat_s: float = 0.0
@@ -116,12 +118,11 @@ class Drive:
 
     def rescale(self) -> None:
         """What the dictionary in force sets: the wire scaling and saturation from 0x6076,
-        0x608F and 0x6072, the RPDO deadline (the shortest 0x14xx:05 of the valid RPDOs)."""
+        0x608F and 0x6072, the RPDOs whose deadline 0x14xx:05 is watched (each on its own)."""
         self.scaling = self.comm.scaling
         self._Nm_per_raw = self.scaling.torque_step_Nm
         self._max_raw = self.comm.max_torque_permille
-        times = [slot.deadline_s for slot in self.comm.rpdos.values() if slot.deadline_s > 0.0]
-        self.rpdo_deadline_s = min(times) if times else 0.0
+        self.deadline_rpdos = self.comm.deadline_rpdos
         # the clock's per-tick constants, read as plain attributes
         self.heartbeat_s = self.comm.heartbeat_s
         self.sync_timeout_s = self.config.sync_timeout_periods * self.comm.sync_period_s
@@ -161,11 +162,12 @@ class Drive:
             self.power.command(raw[slot.controlword_at])
 
     def apply_sdo(self, index: int | None = None) -> None:
-        """An SDO write of 0x6040 / 0x6060 / 0x6071 (``index``; None: all of them, at SYNC)
-        takes effect as its RPDO would: 0x6061 follows 0x6060 (the SDO rules refuse an
-        unsupported mode), the controlword goes to the state machine; the target torque is
-        read at the next SYNC.  Applying one controlword twice changes nothing (no CiA 402
-        command leads out of the state it leads to; fault reset acts on a rising edge)."""
+        """An SDO write of 0x6040 / 0x6060 / 0x6071 (``index``; None: all of them) takes
+        effect at once, as CANopenNode writes the OD variable at once: 0x6061 follows 0x6060
+        (the SDO rules refuse an unsupported mode), the controlword goes to the state machine;
+        the target torque is read at the next SYNC.  Applying one controlword twice changes
+        nothing (no CiA 402 command leads out of the state it leads to; fault reset acts on a
+        rising edge)."""
         values = self.comm.values
         if index is None or index == 0x6060:
             values[MODE_DISPLAY] = values[MODE]
@@ -188,9 +190,6 @@ class Drive:
                     if slot.controlword_at is not None:
                         self.power.command(received[slot.controlword_at])
             pending.clear()
-        if self.sdo_pending:
-            self.sdo_pending = False
-            self.apply_sdo()
         raw = values[TARGET_TORQUE]  # cyclic synchronous torque follows 0x6071 at every SYNC
         state = self.power.state
         if state is PowerState.OPERATION_ENABLED:

@@ -61,6 +61,10 @@ class RpdoSlot:
     codec: PdoCodec
     synchronous: bool
     deadline_s: float  # 0: not monitored
+    # its own deadline timer (CANopenNode CO_RPDO_process: one timeoutTimer per RPDO): the
+    # time of its last valid frame; None: not armed (before its first frame, and from every
+    # entry to operational on, as CO_RPDO_process clears the timer outside operational)
+    last_s: float | None = None
 
     def __post_init__(self) -> None:
         self.unpack = self.codec.codec.unpack
@@ -151,6 +155,7 @@ class DriveComm:
         """Derive the cyclic path's tables from the values in force."""
         v = self.objects.values
         overflow = int(v.get((0x1019, 0), 0))
+        old_rpdos = {r.number: r for r in self.rpdos.values()}
         self.rpdos = {}
         for k in range(PDO_COUNT):
             cob = int(v[(RPDO_COMM + k, 1)])
@@ -161,7 +166,12 @@ class DriveComm:
                 continue
             ttype = int(v[(RPDO_COMM + k, 2)])
             deadline_ms = int(v.get((RPDO_COMM + k, 5), 0))
-            self.rpdos[cob & 0x7FF] = RpdoSlot(k + 1, cob & 0x7FF, codec, ttype <= 240, deadline_ms / 1e3)
+            slot = RpdoSlot(k + 1, cob & 0x7FF, codec, ttype <= 240, deadline_ms / 1e3)
+            prev = old_rpdos.get(k + 1)
+            if prev is not None and (prev.cob_id, prev.codec.entries, prev.synchronous, prev.deadline_s) == \
+                    (slot.cob_id, codec.entries, slot.synchronous, slot.deadline_s):
+                slot.last_s = prev.last_s  # an unrelated write keeps its timer (CANopenNode resets it on :05)
+            self.rpdos[cob & 0x7FF] = slot
         old = {t.number: t for t in self.tpdos}
         self.tpdos = []
         for k in range(PDO_COUNT):
@@ -200,6 +210,9 @@ class DriveComm:
                                     velocity_unit=int(v.get((0x60A9, 0), VELOCITY_UNIT_URAD_PER_S)))
         self.max_torque_permille = int(v[(0x6072, 0)])
         self.heartbeat_s = int(v[(0x1017, 0)]) / 1e3
+        # the RPDOs whose deadline 0x14xx:05 is watched, each on its own (CO_RPDO_process)
+        self.deadline_rpdos = tuple(r for r in self.rpdos.values() if r.deadline_s > 0.0)
+        self.sync_counter_overflow = overflow
         hb = int(v[(0x1016, 1)])
         self.consumer = ((hb >> 16) & 0x7F, (hb & 0xFFFF) / 1e3) if hb & 0xFFFF and (hb >> 16) & 0x7F else None
         self.sync_cob_id = int(v[(0x1005, 0)]) & 0x7FF
@@ -224,14 +237,19 @@ class DriveComm:
             if not communication_only or 0x1000 <= key[0] <= 0x1FFF:
                 self.objects.values[key] = var.default if var.default is not None else 0
         self.tpdos = []
+        self.rpdos = {}  # and the RPDO timers: the node starts again
         self._last_statusword = None
         self.compile()
 
     def restart(self) -> None:
         """Entering operational: a TPDO with a SYNC start value waits for it again
-        (CANopenNode resets ``syncCounter`` outside operational)."""
+        (CANopenNode resets ``syncCounter`` outside operational), and every RPDO deadline
+        waits for that RPDO's next frame (``CO_RPDO_process`` resets ``timeoutTimer``
+        outside operational)."""
         for slot in self._start_slots:
             slot.started = None
+        for rpdo in self.rpdos.values():  # CO_RPDO_process clears timeoutTimer outside operational
+            rpdo.last_s = None
 
     def sync_frames(self, sync_count: int, t_s: float, counter: int = 0) -> list[tuple[int, bytes]]:
         """The TPDOs due at this SYNC (the ``sync_count``-th since the drives started;

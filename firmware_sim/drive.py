@@ -51,14 +51,13 @@ import numpy as np
 
 from protocol.cia402 import MODE_CST, SW_DRIVE_FOLLOWS_COMMAND, SW_INTERNAL_LIMIT_ACTIVE, ErrorCode, PowerState
 from protocol.emcy import Emcy, encode_emcy
-from protocol.errors import FrameLengthError, ProtocolError
+from protocol.errors import ProtocolError
 from protocol.frames import Function, cob_id
 from protocol.heartbeat import Heartbeat, encode_heartbeat
 from protocol.nmt import Nmt, NmtCommand, NmtState, decode_nmt
 from protocol.od import DriveDefaults
 from protocol.scaling import DriveScaling
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
-from protocol.sync import decode_sync
 
 from .axis import (ABORT_DISABLE_VOLTAGE, ABORT_FAULT, ABORT_QUICK_STOP, ER_COMMUNICATION, ER_GENERIC, ER_PROFILE,
                    ERROR_BEHAVIOUR, POWERED, Drive, DriveConfig)
@@ -68,6 +67,8 @@ from .plant import ArmPlant
 from .watchdog import WatchdogPolicy
 
 _OPERATIONAL = NmtState.OPERATIONAL  # read every cycle: one global instead of an attribute chain
+_PRE_OPERATIONAL = NmtState.PRE_OPERATIONAL
+_STOPPED = NmtState.STOPPED
 #: the states in which a node sends EMCY (CANopenNode CO_EM_process: pre-operational or operational)
 _EMCY_STATES = (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
 #: objects an RPDO may carry that an SDO write applies as that RPDO would
@@ -89,6 +90,19 @@ class ParameterEvent(Protocol):
     def parameter(self) -> str: ...
     @property
     def value(self) -> float: ...
+
+
+@dataclasses.dataclass
+class _SyncGroup:
+    """The drives of one bus that take one SYNC COB-ID (0x1005) with one SYNC length (0x1019
+    = 0: no data byte, else one): a SYNC is per node in CiA 301, and each group runs its own
+    cycle at that SYNC (``count``: its SYNCs, for the TPDOs' every-n-th)."""
+
+    drives: list[Drive]
+    joints: list[int]
+    length: int  # 0 or 1 data byte
+    count: int = 0
+    error: bool = False  # a SYNC of the wrong length came last: a good one clears its EMCY
 
 
 class DriveSimulator:
@@ -170,15 +184,14 @@ class DriveSimulator:
             d.comm.objects.on_read = lambda d=d: self._refresh(d)
             d.power.on_fault_reset = lambda d=d: self._fault_reset(d)
         self._now = 0.0  # the time of the frame being handled (an SDO write or RPDO acting at once)
-        self._sync_error = False  # a malformed SYNC came last: its EMCY is cleared by a good one
-        self._route()
         # Several buses: which drives each bus carries (precomputed: this runs per SYNC).
         bus_nodes = [list(b) for b in buses] if buses else [list(nodes)]
         self._bus_of_node = {n: b for b, ns in enumerate(bus_nodes) for n in ns}
         self._bus_joints = [[j for j, d in enumerate(self.drives) if self._bus_of_node[d.node] == b]
                             for b in range(len(bus_nodes))]
         self._bus_drives = [[self.drives[j] for j in js] for js in self._bus_joints]
-        self._bus_syncs = [0] * len(bus_nodes)
+        self._sync_groups: dict[tuple[int, int, int], _SyncGroup] = {}
+        self._route()
         self._sends: list[Callable[[int, bytes, float], None] | None] = [None] * len(bus_nodes)
         self._last_cycle_s: float | None = None  # time of the last SYNC that started a cycle
         self._previous_cycle_s: float | None = None
@@ -206,8 +219,24 @@ class DriveSimulator:
             if d.comm.consumer is not None:
                 self._consumers.setdefault(0x700 + d.comm.consumer[0], []).append(d)
         self._by_rpdo = {cob: tuple(route) for cob, route in by_rpdo.items()}
-        self._sync_ids = {d.comm.sync_cob_id for d in self.drives}
-        self._sync_counter_overflow = self.drives[0].comm.values[(0x1019, 0)] if self.drives else 240
+        # SYNC by each node's own 0x1005 and 0x1019 (CiA 301: per node, not per bus or module):
+        # COB-ID -> per bus -> its groups; a group keeps its SYNC count across a re-route
+        old = self._sync_groups
+        groups: dict[tuple[int, int, int], _SyncGroup] = {}
+        for b, drives in enumerate(self._bus_drives):
+            for j, d in zip(self._bus_joints[b], drives):
+                key = (d.comm.sync_cob_id, b, 1 if d.comm.sync_counter_overflow else 0)
+                g = groups.get(key)
+                if g is None:
+                    prev = old.get(key)
+                    g = groups[key] = _SyncGroup([], [], key[2], prev.count if prev is not None else 0)
+                g.drives.append(d)
+                g.joints.append(j)
+        self._sync_groups = groups
+        syncs: dict[int, list[list[_SyncGroup]]] = {}
+        for (cob, b, _), g in groups.items():
+            syncs.setdefault(cob, [[] for _ in self._bus_drives])[b].append(g)
+        self._syncs = syncs
         self._event_tpdos = any(t.transmission >= 254 for d in self.drives for t in d.comm.tpdos)
 
     def _changed(self, d: Drive, index: int, sub: int) -> None:
@@ -219,27 +248,22 @@ class DriveSimulator:
             return  # a reaction code, the controlword's neighbours: read when they act
         self._route()
         d.rescale()
-        if index == 0x1017:  # a new producer time restarts the heartbeat timer (CO_NMT_Heartbeat.c)
-            d.next_heartbeat_s = (self.last_tick_s if self.last_tick_s is not None else 0.0) + d.comm.heartbeat_s
+        if index == 0x1017:
+            # a new producer time sends a heartbeat at once and restarts the timer from it
+            # (CANopenNode OD_write_1017 zeroes HBproducerTimer; CO_NMT_process then sends)
+            if d.heartbeat_s > 0.0:
+                self._heartbeat(d, self._now)
+            d.next_heartbeat_s = self._now + d.heartbeat_s
         if index == 0x1016:
             d.master_heartbeat_s = None  # re-armed by the next heartbeat
 
     def _written_as_rpdo(self, d: Drive, index: int) -> None:
-        """An SDO write of 0x6040, 0x6060 or 0x6071 acts as the RPDO that carries it would.
-
-        In operational, where a valid synchronous RPDO maps the object, it acts at the next
-        SYNC with that RPDO's data (CiA 301: a synchronous RPDO's data is actuated at the
-        next SYNC).  Anywhere else it acts at once: where an event-driven RPDO maps it, as
-        that RPDO would; where no RPDO maps it, or outside operational (no PDO runs there),
-        as CANopenNode writes the OD variable at once and the CiA 402 application reads it
-        in its next pass, independent of the NMT state.  A target torque is read at the next
-        SYNC in every case: cyclic synchronous torque acts on SYNC."""
-        if d.nmt is _OPERATIONAL:
-            key = (index, 0)
-            for slot in d.comm.rpdos.values():
-                if slot.synchronous and key in slot.objects:
-                    d.sdo_pending = True
-                    return
+        """An SDO write of 0x6040, 0x6060 or 0x6071 acts at once, in every NMT state and
+        whatever RPDO maps the object: CANopenNode's SDO server writes the OD variable at once
+        and the CiA 402 application reads it in its next pass; an RPDO that carries the object
+        writes it again when it is processed (a synchronous one at the next SYNC), so the
+        later RPDO wins.  A target torque is read at the next SYNC in every case: cyclic
+        synchronous torque acts on SYNC."""
         d.apply_sdo(index)
 
     def _refresh(self, d: Drive) -> None:
@@ -254,8 +278,11 @@ class DriveSimulator:
         sc = d.scaling
         # A multi-turn counter wraps at i32, as an encoder's does; velocity saturates.
         values[POSITION] = sc.rad_to_counts_wrapping(x)
-        values[VELOCITY] = sc.radps_to_velocity_saturating(v)
-        sw = _STATUSWORD[d.power.state]
+        state = d.power.state
+        # a joint whose power stage is off is held by its brake: it stands still, whatever
+        # velocity the arm's initial state carries for the moment it is released
+        values[VELOCITY] = sc.radps_to_velocity_saturating(v) if state in POWERED else 0
+        sw = _STATUSWORD[state]
         if values[MODE_DISPLAY] != MODE_CST:
             sw &= ~SW_DRIVE_FOLLOWS_COMMAND  # the cyclic target torque is not followed
         if d.limited:
@@ -331,6 +358,7 @@ class DriveSimulator:
         d.nmt = NmtState.PRE_OPERATIONAL
         d.next_heartbeat_s = t_s + d.comm.heartbeat_s
         d.master_heartbeat_s = None
+        d.last_sync_s = None  # the SYNC watchdog is armed by the first SYNC (CO_SYNC_init)
         self._event(t_s, d.node, "nmt_boot", "boot-up, pre-operational")
 
     def abort_connection(self, d: Drive, t_s: float, detail: str) -> None:
@@ -381,10 +409,12 @@ class DriveSimulator:
                     d.comm.restart()
             elif msg.command is NmtCommand.STOP:
                 d.nmt = NmtState.STOPPED
+                d.pending.clear()  # CO_RPDO_process clears the receive buffers outside operational
                 d.sdo.reset()  # no abort frame: nothing but the heartbeat leaves a stopped node
                 d.master_heartbeat_s = None  # the consumer heartbeat is not watched in STOPPED
             elif msg.command is NmtCommand.ENTER_PRE_OPERATIONAL:
                 d.nmt = NmtState.PRE_OPERATIONAL
+                d.pending.clear()
             else:  # reset node / reset communication: the node reboots
                 if msg.command is NmtCommand.RESET_NODE:
                     self.advance_to(t_s)
@@ -397,12 +427,18 @@ class DriveSimulator:
                 d.rescale()
                 self._route()
                 d.pending.clear()
-                d.sdo_pending = False
-                d.last_rpdo_s = None
                 d.errors.clear()  # the EMCY object starts again (0x1001, 0x1003 reset above)
                 d.rx_length_error = False
                 self._boot(d, t_s)
+                if d.power.state in (PowerState.FAULT, PowerState.FAULT_REACTION_ACTIVE):
+                    # reset communication leaves the application, and its fault, as it was: the
+                    # fault is active in the new EMCY object too (0x1001, 0x1003, its EMCY), so
+                    # that its reset sends the error-reset EMCY (CiA 301 7.5.2.2; CANopenNode's
+                    # CO_EM_init clears the error bits and the application reports it again)
+                    self._emcy(d, d.error_code, d.error_register, t_s)
                 continue  # the boot-up message is its heartbeat
+            if before is _STOPPED and d.last_sync_s is not None:
+                d.last_sync_s = t_s  # CO_SYNC_process zeroes its timer in STOPPED
             if d.nmt is not before:
                 self._state_changed(d, before, t_s)
 
@@ -438,42 +474,71 @@ class DriveSimulator:
                     else:  # event-driven RPDO (254/255): acts at once
                         self._now = timestamp
                         drive.apply_rpdo(slot, raw)
-                    drive.last_rpdo_s = timestamp  # only a valid RPDO feeds the deadline
+                    slot.last_s = timestamp  # only a valid RPDO feeds its deadline
             return
-        drive = None
-        try:
-            if arbitration_id in self._sync_ids:
-                # 0x1019 = 0: SYNC carries no counter and has 0 bytes, else 1 (CiA 301, CO_SYNC.c)
-                if self._sync_counter_overflow:
-                    counter = decode_sync(data).counter
-                elif len(data):
-                    raise FrameLengthError(f"SYNC: expected 0 data bytes (0x1019 = 0), got {len(data)}")
+        syncs = self._syncs.get(arbitration_id)
+        if syncs is not None:
+            # each node's own 0x1019: 0 -> a SYNC of 0 data bytes, else 1 (the counter, any
+            # value: CANopenNode CO_SYNC_receive checks the length only)
+            n = len(data)
+            bad = False
+            for group in syncs[bus]:
+                if n == group.length:
+                    self.on_sync(data[0] if n else 0, timestamp, elapsed_s, bus, group)
                 else:
-                    counter = 0
-            elif arbitration_id == Function.NMT:
+                    bad = True
+                    self._sync_length(group, n, timestamp)
+            if bad:
+                self.rx_errors += 1  # the frame is counted; the drives that took it report it
+            return
+        if arbitration_id == Function.NMT:
+            try:
                 nmt = decode_nmt(data)
-            else:
-                sdo = self._by_sdo.get(arbitration_id)
-                if sdo is not None:
-                    self._sdo(sdo, data, timestamp)
-                elif arbitration_id in self._consumers:
-                    for d in self._consumers[arbitration_id]:
-                        if d.nmt is not NmtState.STOPPED:  # watched in pre-operational and operational
-                            d.master_heartbeat_s = timestamp
-                            if ErrorCode.HEARTBEAT in d.errors:  # the master is back
-                                self._clear_error(d, ErrorCode.HEARTBEAT, timestamp)
-                return  # anything else is not for these drives (other nodes' PDOs, EMCY)
-        except ProtocolError as exc:
-            if arbitration_id == Function.NMT:
+            except ProtocolError:
                 self.rx_errors += 1  # a malformed or unknown NMT command is ignored, silently
                 return
-            self._malformed(drive, arbitration_id, exc, timestamp, bus)
-            return
-        # Outside the try: only the decoding of a received frame is the sender's fault.
-        if arbitration_id in self._sync_ids:
-            self.on_sync(counter, timestamp, elapsed_s, bus)
-        else:
             self._nmt(nmt, timestamp, bus)
+            return
+        sdo = self._by_sdo.get(arbitration_id)
+        if sdo is not None:
+            self._sdo(sdo, data, timestamp)
+        elif arbitration_id in self._consumers:
+            self._master_heartbeat(self._consumers[arbitration_id], data, timestamp)
+        # anything else is not for these drives (other nodes' PDOs, EMCY)
+
+    def _master_heartbeat(self, consumers: list[Drive], data: bytes, t_s: float) -> None:
+        """A heartbeat of the node the drives' 0x1016 watch (CANopenNode CO_HBcons_receive /
+        CO_HBconsumer_process): only a 1-byte frame is one; a boot-up while watched is a remote
+        reset, reported at once (EMCY 0x8130) and watched again from the next heartbeat."""
+        if len(data) != 1:
+            self.rx_errors += 1
+            return
+        for d in consumers:
+            if d.nmt is _STOPPED:  # watched in pre-operational and operational only
+                continue
+            if data[0] == NmtState.BOOTUP:
+                if d.master_heartbeat_s is not None:
+                    consumer = d.comm.consumer
+                    node = consumer[0] if consumer is not None else 0
+                    self._consumer_error(d, t_s, f"node {node} sent a boot-up: it was reset (remote reset)")
+                continue
+            d.master_heartbeat_s = t_s
+            if ErrorCode.HEARTBEAT in d.errors:  # the master is back
+                self._clear_error(d, ErrorCode.HEARTBEAT, t_s)
+
+    def _sync_length(self, group: _SyncGroup, n: int, t_s: float) -> None:
+        """A SYNC whose length is not the one 0x1019 gives, for the drives of ``group``:
+        EMCY 0x8240 once per drive until a good SYNC clears it, in pre-operational and
+        operational only (CANopenNode CO_SYNC_process drops the receive error in STOPPED)."""
+        detail = f"SYNC: expected {group.length} data bytes (0x1019 {'> 0' if group.length else '= 0'}), got {n}"
+        code = ErrorCode.SYNC_LENGTH
+        for d in group.drives:
+            if d.nmt is not _PRE_OPERATIONAL and d.nmt is not _OPERATIONAL:
+                continue
+            group.error = True
+            self._event(t_s, d.node, "malformed_frame", detail)
+            if code not in d.errors:  # once, until a good SYNC clears it (CANopenNode CO_errorReport)
+                self._emcy(d, code, ER_COMMUNICATION, t_s)
 
     def _rpdo_length(self, d: Drive, slot: RpdoSlot, data: bytes, t_s: float, bus: int) -> bytes | None:
         """An RPDO whose length is not its mapping's, or the first right one after such: as
@@ -507,17 +572,6 @@ class DriveSimulator:
         response = d.comm.sdo.handle(data, t_s)
         if response is not None and self.send is not None:
             self.send(SDO_TX_BASE + d.node, response, t_s)
-
-    def _malformed(self, drive: Drive | None, arbitration_id: int, exc: ProtocolError, t_s: float,
-                   bus: int = 0) -> None:
-        """A malformed frame never reaches the drive's logic: it is counted and reported."""
-        self.rx_errors += 1
-        code = ErrorCode.SYNC_LENGTH  # the only frame decoded here (an SDO request never raises)
-        self._sync_error = True
-        for d in [drive] if drive is not None else [self.drives[j] for j in self._bus_joints[bus]]:
-            self._event(t_s, d.node, "malformed_frame", str(exc))
-            if code not in d.errors:  # once, until a good SYNC clears it (CANopenNode CO_errorReport)
-                self._emcy(d, code, ER_COMMUNICATION, t_s)
 
     # ------------------------------------------------------------------ physics
     def _next_noise(self) -> None:
@@ -565,12 +619,28 @@ class DriveSimulator:
         plant.step(tau, t_s - last, locked)
 
     # ------------------------------------------------------------------ the cycle
-    def on_sync(self, counter: int, timestamp: float, elapsed_s: float | None = None, bus: int = 0) -> None:
-        drives = self._bus_drives[bus]
+    def on_sync(self, counter: int, timestamp: float, elapsed_s: float | None = None, bus: int = 0,
+                group: _SyncGroup | None = None) -> None:
+        """A good SYNC for the drives of ``group`` (default: the first of bus ``bus``)."""
+        if group is None:
+            group = self._syncs[self.drives[0].comm.sync_cob_id][bus][0]
+        drives = group.drives
+        running = False
         for d in drives:
-            if d.nmt is _OPERATIONAL:
-                break
-        else:
+            nmt = d.nmt
+            if nmt is _OPERATIONAL:
+                running = True
+                d.last_sync_s = timestamp
+            elif nmt is _PRE_OPERATIONAL:
+                d.last_sync_s = timestamp  # the SYNC watchdog runs in pre-operational too (CO_SYNC_process)
+                if d.power.state in POWERED:
+                    running = True  # its CiA 402 application (a quick stop's ramp) runs on
+        if group.error:
+            group.error = False
+            for d in drives:
+                self._clear_error(d, ErrorCode.SYNC_LENGTH, timestamp)
+        self.last_sync_s = timestamp
+        if not running:
             return  # SYNC is for PDO communication, which only runs in operational
         # The first SYNC of a cycle time moves the arm; the other buses' SYNCs of the same cycle
         # only latch and sample their own drives.
@@ -581,22 +651,20 @@ class DriveSimulator:
         if first:
             self._previous_cycle_s, self._last_cycle_s = self._last_cycle_s, timestamp
             self.sync_count += 1
-        self._bus_syncs[bus] += 1
+        group.count += 1
         self.last_sync_counter = counter
-        self.last_sync_s = self._now = timestamp
-        if self._sync_error:
-            self._sync_error = False
-            for d in drives:
-                self._clear_error(d, ErrorCode.SYNC_LENGTH, timestamp)
+        self._now = timestamp
         self.advance_to(timestamp)
         for d in drives:
-            if d.nmt is _OPERATIONAL:
+            # outside operational no RPDO is buffered: the drive follows its dictionary (a
+            # controlword written by SDO) as CANopenNode's application does in any NMT state
+            if d.nmt is not _STOPPED:
                 d.latch(elapsed_s)
         if first:
             self._next_noise()
             if self._has_limits:
                 self._check_limits(timestamp)
-        self._transmit(timestamp, bus)
+        self._transmit(timestamp, group)
 
     def _check_limits(self, t_s: float) -> None:
         cfg = self.config
@@ -632,6 +700,11 @@ class DriveSimulator:
                 if consumer is not None and t_s - d.master_heartbeat_s > consumer[1] + 1e-9:
                     self._heartbeat_lost(d, t_s, t_s - d.master_heartbeat_s, consumer)
             if d.nmt is not operational:
+                if d.nmt is _PRE_OPERATIONAL:  # the SYNC watchdog runs here too (CO_SYNC_process)
+                    last = d.last_sync_s
+                    if last is not None and d.sync_timeout_s and t_s - last > d.sync_timeout_s + 1e-9 \
+                            and d.power.state in POWERED:
+                        self._watchdog_expired(d, "sync", t_s, t_s - last, d.sync_timeout_s)
                 continue
             if self._event_tpdos and send is not None:
                 self._refresh(d)  # an event-driven TPDO carries the values of now
@@ -639,25 +712,35 @@ class DriveSimulator:
                     send(cob, data, t_s)
             if d.power.state not in POWERED:
                 continue
-            deadline = d.rpdo_deadline_s
-            sync_timeout = d.sync_timeout_s
-            if deadline and d.last_rpdo_s is not None and t_s - d.last_rpdo_s > deadline + 1e-9 and \
-                    self._watchdog_expired(d, "rpdo", t_s, t_s - d.last_rpdo_s, deadline):
+            faulted = False
+            for slot in d.deadline_rpdos:  # each RPDO's own deadline (CO_RPDO_process)
+                last = slot.last_s
+                if last is not None and t_s - last > slot.deadline_s + 1e-9 and \
+                        self._watchdog_expired(d, "rpdo", t_s, t_s - last, slot.deadline_s, slot.number):
+                    faulted = True
+                    break
+            if faulted:
                 continue  # faulted: the SYNC watchdog has nothing left to stop
-            if sync_timeout and self.last_sync_s is not None and t_s - self.last_sync_s > sync_timeout + 1e-9:
-                self._watchdog_expired(d, "sync", t_s, t_s - self.last_sync_s, sync_timeout)
+            sync_timeout = d.sync_timeout_s
+            last = d.last_sync_s
+            if sync_timeout and last is not None and t_s - last > sync_timeout + 1e-9:
+                self._watchdog_expired(d, "sync", t_s, t_s - last, sync_timeout)
 
     last_tick_s: float | None = None
 
-    def _watchdog_expired(self, d: Drive, kind: str, t_s: float, gap_s: float, threshold_s: float) -> bool:
-        """Every watchdog expiry of a drive comes here: ``kind`` is "rpdo" (0x14xx:05) or
-        "sync" (factor x 0x1006).  The watchdog policy (firmware_sim/watchdog.py) decides
-        whether the drive faults (True) or only records the gap (False)."""
+    def _watchdog_expired(self, d: Drive, kind: str, t_s: float, gap_s: float, threshold_s: float,
+                          rpdo: int = 1) -> bool:
+        """Every watchdog expiry of a drive comes here: ``kind`` is "rpdo" (0x14xx:05 of RPDO
+        number ``rpdo``) or "sync" (factor x 0x1006).  The watchdog policy
+        (firmware_sim/watchdog.py) decides whether the drive faults (True) or only records the
+        gap (False)."""
         if not self.watchdog.expired(kind, t_s, d.node, gap_s, threshold_s):
             return False  # recorded, not faulted
         if kind == "rpdo":
+            what = "RPDO" if rpdo == 1 else f"RPDO{rpdo}"  # RPDO1's words as before
             self.fault(d, ErrorCode.RPDO_TIMEOUT, ER_COMMUNICATION, t_s,
-                       f"no valid RPDO for {gap_s * 1e3:.1f} ms (0x1400:05 deadline {threshold_s * 1e3:g} ms)")
+                       f"no valid {what} for {gap_s * 1e3:.1f} ms (0x{0x1400 + rpdo - 1:04X}:05 deadline "
+                       f"{threshold_s * 1e3:g} ms)")
         else:
             self.fault(d, ErrorCode.SYNC_CONTROLLER, ER_COMMUNICATION, t_s,
                        f"no SYNC for {gap_s * 1e3:.1f} ms ({self.config.sync_timeout_periods:g} x 0x1006 = "
@@ -666,11 +749,15 @@ class DriveSimulator:
         return True
 
     def _heartbeat_lost(self, d: Drive, t_s: float, gap_s: float, consumer: tuple[int, float]) -> None:
-        """The consumer heartbeat 0x1016 timed out: EMCY 0x8130, the 0x6007 reaction when powered,
-        the 0x1029 error behaviour; watched again from the master's next heartbeat."""
+        """The consumer heartbeat 0x1016 timed out."""
+        self._consumer_error(d, t_s, f"no heartbeat from node {consumer[0]} for {gap_s * 1e3:.1f} ms "
+                                     f"(0x1016 consumer time {consumer[1] * 1e3:g} ms)")
+
+    def _consumer_error(self, d: Drive, t_s: float, detail: str) -> None:
+        """The node 0x1016 watches timed out or was reset (CANopenNode CO_HBconsumer_process:
+        CO_EM_HEARTBEAT_CONSUMER / CO_EM_HB_CONSUMER_REMOTE_RESET, both EMCY 0x8130): the 0x6007
+        reaction when powered, the 0x1029 error behaviour; watched again from its next heartbeat."""
         d.master_heartbeat_s = None
-        detail = (f"no heartbeat from node {consumer[0]} for {gap_s * 1e3:.1f} ms "
-                  f"(0x1016 consumer time {consumer[1] * 1e3:g} ms)")
         self._event(t_s, d.node, "heartbeat_lost", detail)
         if d.powered:
             self.abort_connection(d, t_s, detail)
@@ -687,20 +774,20 @@ class DriveSimulator:
             d.power.state = PowerState.SWITCH_ON_DISABLED
             d.set_torque_raw(0)
 
-    def _transmit(self, timestamp: float, bus: int = 0) -> None:
+    def _transmit(self, timestamp: float, group: _SyncGroup) -> None:
         """The dictionary's process values after this SYNC, then each drive's TPDOs that are
-        due (the drives of bus ``bus``, counted by that bus's SYNCs)."""
+        due (the drives of ``group``, counted by that group's SYNCs)."""
         send = self.send
         if send is None:
             return
         q, qd = self.plant.position, self.plant.velocity
         if isinstance(q, np.ndarray):  # an n-joint plant's state: scaled one float at a time below
             q, qd = q.tolist(), qd.tolist()
-        drives = self._bus_drives[bus]
+        drives = group.drives
         if len(drives) != len(self.drives):
-            joints = self._bus_joints[bus]
+            joints = group.joints
             q, qd = [q[j] for j in joints], [qd[j] for j in joints]
-        count = self._bus_syncs[bus]
+        count = group.count
         due: list[list[tuple[int, bytes]]] = []
         counter = self.last_sync_counter
         process_values = self._process_values

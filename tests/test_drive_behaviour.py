@@ -142,33 +142,31 @@ def test_event_driven_tpdo_reports_a_state_change_without_sync() -> None:
     assert state_from_statusword(words[-1]) is PowerState.READY_TO_SWITCH_ON, [hex(w) for w in words]
 
 
-def test_sdo_controlword_acts_as_its_rpdo_would() -> None:
-    """Operational, RPDO1 synchronous: an SDO write of 0x6040 acts at the next SYNC; with RPDO1
-    event-driven it acts at once; 0x6071 by SDO is the torque from the next SYNC."""
+def test_sdo_controlword_acts_at_once_and_a_later_rpdo_wins() -> None:
+    """Operational, RPDO1 synchronous and carrying 0x6040: an SDO write of 0x6040 acts at once
+    (CANopenNode writes the OD variable at once); an RPDO1 received after it is applied at the
+    next SYNC and wins; 0x6071 by SDO is the torque from the next SYNC."""
     n = Node()
     n.ok(1, 0x6060, 0, 10, "<b")
     n.nmt(NmtCommand.START)
     n.ok(1, 0x6040, 0, C.SHUTDOWN)
-    assert n.state() is PowerState.SWITCH_ON_DISABLED  # synchronous: not before the SYNC
-    n.sync()
-    assert n.state() is PowerState.READY_TO_SWITCH_ON
+    assert n.state() is PowerState.READY_TO_SWITCH_ON  # at once, before any SYNC
+    n.ok(1, 0x6040, 0, C.SWITCH_ON)
     n.ok(1, 0x6040, 0, C.ENABLE_OPERATION)
-    n.sync()
     assert n.state() is PowerState.OPERATION_ENABLED
     n.ok(1, 0x6071, 0, 321, "<h")
     assert n.sim.drives[0].active_torque_raw == 0
     n.sync()
     assert n.sim.drives[0].active_torque_raw == 321
-    # RPDO1 event-driven: the controlword acts at once (NMT pre-operational for the change)
-    n.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, 2)
-    n.ok(2, 0x1400, 2, 254, "<B")
-    n.nmt(NmtCommand.START, 2)
-    n.ok(2, 0x6040, 0, C.SHUTDOWN)
-    assert n.state(2) is PowerState.READY_TO_SWITCH_ON
+    n.ok(1, 0x6040, 0, C.DISABLE_VOLTAGE)
+    n.rpdo1(C.ENABLE_OPERATION, 100, nodes=(1,))  # the later RPDO carries the controlword too
+    assert n.state() is PowerState.SWITCH_ON_DISABLED
+    n.sync()
+    assert n.read(1, 0x6040) == C.ENABLE_OPERATION  # the RPDO wrote it again at the SYNC
 
 
 def test_sdo_mode_of_operation_where_an_rpdo_carries_it() -> None:
-    """0x6060 in a synchronous RPDO: an SDO write of it takes effect (0x6061) at the next SYNC."""
+    """0x6060 in a synchronous RPDO: an SDO write of it takes effect (0x6061) at once."""
     n = Node()
     n.ok(1, 0x1400, 1, 0x201 | PDO_NOT_VALID, "<I")
     n.ok(1, 0x1600, 0, 0, "<B")
@@ -178,8 +176,6 @@ def test_sdo_mode_of_operation_where_an_rpdo_carries_it() -> None:
     n.ok(1, 0x1400, 1, 0x201, "<I")
     n.nmt(NmtCommand.START, 1)
     n.ok(1, 0x6060, 0, 10, "<b")
-    assert n.read(1, 0x6061, fmt="<b") == 0
-    n.sync()
     assert n.read(1, 0x6061, fmt="<b") == 10
 
 

@@ -101,8 +101,9 @@ def reference_plant(rig: Rig) -> ArmPlant:
 # ---------------------------------------------------------------- (1) before enabling
 
 def test_first_sync_sends_tpdo1_per_node_and_the_first_statusword():
-    """SYNC 1: TPDO1 of nodes 1 and 2 (encoder at the initial state: q = (0, 0.5) rad,
-    qd = (1.5, 0) rad/s on the paper trajectory) and TPDO2 of both (a first statusword is a
+    """SYNC 1: TPDO1 of nodes 1 and 2 (encoder at the initial state: q = (0, 0.5) rad; the
+    velocity 0, as both joints are held by their brakes, whatever the paper trajectory's
+    qd = (1.5, 0) rad/s the arm starts with once released) and TPDO2 of both (a first statusword is a
     change): SWITCH_ON_DISABLED, zero torque, mode CST, no error; all with the SYNC's timestamp."""
     rig = Rig()
     sc = rig.setup.scaling
@@ -112,8 +113,7 @@ def test_first_sync_sends_tpdo1_per_node_and_the_first_statusword():
     t1 = tpdo1s(frames)
     assert sc.counts_to_rad(t1[1].position) == pytest.approx(0.0, abs=sc.position_step_rad)
     assert sc.counts_to_rad(t1[2].position) == pytest.approx(0.5, abs=sc.position_step_rad)
-    assert sc.velocity_to_radps(t1[1].velocity) == pytest.approx(1.5, abs=1e-6)
-    assert sc.velocity_to_radps(t1[2].velocity) == pytest.approx(0.0, abs=1e-6)
+    assert t1[1].velocity == t1[2].velocity == 0
     for node, t2 in tpdo2s(frames).items():
         assert state_from_statusword(t2.statusword) is S.SWITCH_ON_DISABLED
         assert (t2.torque_actual, t2.error_code, t2.mode_display) == (0, 0, MODE_CST)
@@ -271,9 +271,10 @@ def test_malformed_rpdo1_is_counted_and_ignored():
     assert rig.drive(2).active_torque_Nm == pytest.approx(20.0)
 
 
-@pytest.mark.parametrize("data", [b"", b"\x01\x02", b"\x00", bytes([241])])
+@pytest.mark.parametrize("data", [b"", b"\x01\x02"])
 def test_malformed_sync_is_counted_and_does_not_run_a_cycle(data):
-    """A SYNC with a wrong length or a counter outside 1..240 is counted, not acted on."""
+    """A SYNC with a wrong length is counted, not acted on (its counter's value is not checked:
+    CANopenNode's CO_SYNC_receive checks the length only; tests/test_drive_edges.py)."""
     rig = Rig()
     rig.sync()
     n_sent = len([f for f in rig.sent if f[0] >= Function.TPDO1])
@@ -297,9 +298,11 @@ def test_a_state_beyond_the_wire_range_is_not_a_received_error():
     SYNC_LENGTH, with the cycle cut short and no TPDO).  Beyond the i32 range the velocity
     saturates and the multi-turn position counter wraps, as an encoder's does."""
     rig = Rig()
+    rig.enable()  # powered: the joints move (a held one reports velocity 0)
     cpr = rig.setup.scaling.counts_per_rev
     rig.sim.plant.velocity = [3000.0, -3000.0]  # > 2147.48 rad/s: no i32 in 1e-6 rad/s
     rig.sim.plant.position = [2**31 / cpr * 2 * math.pi + 1.0, 0.5]  # beyond +2048 rev
+    rig.sim.t_phys_s = rig.t  # sampled as set: the arm is not advanced to this SYNC
     frames = rig.sync()
     assert rig.sim.rx_errors == 0
     t1 = tpdo1s(frames)
