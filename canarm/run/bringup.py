@@ -62,7 +62,9 @@ class Discovery:
 class Bringup:
     def __init__(self, master: CanMaster, timeout_s: float, event: EventFn,
                  commissioners: list[Commissioner] | None = None, *, boot_timeout_s: float = 5.0,
-                 reset_on_start: bool = True) -> None:
+                 reset_on_start: bool = True, heartbeats: list[bool] | None = None) -> None:
+        """``heartbeats``: per drive, whether it sends a heartbeat the master consumes (a drive
+        whose 0x1017 is 0 sends none, and none is awaited after NMT start)."""
         self.master = master
         self.timeout_s = timeout_s
         self.boot_timeout_s = boot_timeout_s
@@ -73,6 +75,7 @@ class Bringup:
         self.since = 0.0  # bus time the current phase started
         self._step_since: list[tuple[object, float]] = [(None, 0.0)] * len(master.nodes)  # (state, since) per drive
         self.again: list[int] = []  # joints being commissioned again after a reboot
+        self.heartbeats = heartbeats if heartbeats is not None else [True] * len(master.nodes)
 
     def restart(self, t_bus: float) -> None:
         """A new phase starts its timeouts now."""
@@ -256,7 +259,7 @@ class Bringup:
         if m.all_enabled and not self.again:
             # Lely's boot slave: a heartbeat the master consumes is awaited once (a drive found
             # by its SDO probe has sent none yet; its 0x1017 was written in commissioning)
-            waiting = [nd for nd, hb in zip(m.nodes, m.heartbeat_s) if hb is None]
+            waiting = [nd for nd, hb, sends in zip(m.nodes, m.heartbeat_s, self.heartbeats) if hb is None and sends]
             if not waiting:
                 return True
             if t_bus - self.since > self.timeout_s:

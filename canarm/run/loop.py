@@ -24,6 +24,7 @@ from controller.node import CanMaster
 from protocol.cia402 import ControlCommand
 
 from ..commission.plans import commissioners
+from ..scenario.drives import heartbeat_consumer_s
 from ..interrupt import StopFlag
 from .bringup import Bringup
 from .buslog import BusLog
@@ -101,8 +102,9 @@ class ControllerLoop:
         m.heartbeat_period_s = s.master.heartbeat_ms / 1e3
         m.counted_sync = s.master.sync_counter
         self.bringup = Bringup(m, c.bringup_timeout_s, self._event, commissioners(s),
-                               boot_timeout_s=s.master.boot_timeout_s, reset_on_start=s.master.reset_on_start)
-        self.supervisor = Supervisor(m, c.heartbeat_timeout_ms / 1e3, c.max_missed_feedback, self._event,
+                               boot_timeout_s=s.master.boot_timeout_s, reset_on_start=s.master.reset_on_start,
+                               heartbeats=[t is not None for t in heartbeat_consumer_s(s)])
+        self.supervisor = Supervisor(m, heartbeat_consumer_s(s), c.max_missed_feedback, self._event,
                                      emcy_policy=c.on_emcy_warning, period_s=self.period_s, events=self.events,
                                      record_feedback_loss=s.drive.watchdogs == "record")
         m.foreign.policy = c.on_foreign_frames

@@ -9,7 +9,7 @@ master's watchdogs on the drives) make a ``watchdog_would_fault`` event instead 
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Sequence
 
 from controller.bus_integrity import emcy_quick_stops
 from controller.node import CanMaster
@@ -20,7 +20,8 @@ EventFn = Callable[[float, "int | None", str, str], None]
 
 
 class Supervisor:
-    def __init__(self, master: CanMaster, heartbeat_timeout_s: float, max_missed: int, event: EventFn, *,
+    def __init__(self, master: CanMaster, heartbeat_timeout_s: "float | Sequence[float | None]", max_missed: int,
+                 event: EventFn, *,
                  emcy_policy: str = "quick_stop", record_feedback_loss: bool = False, period_s: float = 0.0,
                  events: list[dict] | None = None) -> None:
         self.master = master
@@ -31,7 +32,15 @@ class Supervisor:
         self.events = events if events is not None else []  # where the recorded findings go
         self._open_gaps: dict[tuple[str, int], tuple[object, dict]] = {}  # (watchdog, node) → (gap, event)
         self._runs: dict[int, int] = {}  # runs of missing feedback so far, by node
-        self.heartbeat_timeout_s = heartbeat_timeout_s
+        # the heartbeat consumer time of each drive (None: not watched, it sends none), as a
+        # CANopenNode consumer's 0x1016 entries (canarm.scenario.drives.heartbeat_consumer_s)
+        n = len(master.nodes)
+        self.heartbeat_timeouts_s: list[float | None] = (
+            [float(heartbeat_timeout_s)] * n if isinstance(heartbeat_timeout_s, (int, float))
+            else list(heartbeat_timeout_s))
+        # (node, joint index, limit) of the watched drives only: the per-cycle loop skips the rest
+        self._watched = [(nd, j, t) for j, (nd, t) in enumerate(zip(master.nodes, self.heartbeat_timeouts_s))
+                         if t is not None]
         self.max_missed = max_missed
         self.event = event
         self.missed = [0] * len(master.nodes)
@@ -60,8 +69,9 @@ class Supervisor:
         foreign = self.foreign(t_bus)
         if foreign is not None:
             return foreign
-        timeout = self.heartbeat_timeout_s
-        for nd, hb in zip(m.nodes, m.heartbeat_s):
+        heartbeats = m.heartbeat_s
+        for nd, j, timeout in self._watched:
+            hb = heartbeats[j]
             if hb is None or t_bus - hb > timeout:
                 if hb is None or not self.record_feedback_loss:
                     return nd, "heartbeat_lost", f"no heartbeat for more than {timeout * 1e3:g} ms"

@@ -47,7 +47,8 @@ from .schema import DriveSetup
 if TYPE_CHECKING:
     from .schema import Pdo, Scenario
 
-__all__ = ["DrivesError", "drive_settings", "plans", "check", "power_on_scaling"]
+__all__ = ["DrivesError", "drive_settings", "plans", "check", "power_on_scaling", "heartbeat_producers_ms",
+           "heartbeat_consumer_s"]
 
 
 class DrivesError(ValueError):
@@ -171,6 +172,31 @@ def plans(s: Scenario) -> list[DrivePlan]:
     return out
 
 
+def heartbeat_producers_ms(s: Scenario, all_plans: Sequence[DrivePlan] | None = None) -> list[int]:
+    """Each drive's heartbeat producer time 0x1017 as the master knows it, in ``bus.nodes``
+    order: what its plan writes, else the EDS's default, else 0 (no heartbeat)."""
+    out = []
+    for plan in all_plans if all_plans is not None else plans(s):
+        if plan.heartbeat_producer_ms is not None:
+            out.append(int(plan.heartbeat_producer_ms))
+            continue
+        default = getattr(plan.od.get(0x1017), "default", None)
+        out.append(default if isinstance(default, int) and not isinstance(default, bool) else 0)
+    return out
+
+
+def heartbeat_consumer_s(s: Scenario) -> list[float | None]:
+    """The master's heartbeat consumer time for each drive (``bus.nodes`` order), s; None: not
+    watched.  As a CANopenNode consumer's 0x1016 entry: each drive at its own producer time
+    0x1017 plus ``controller.heartbeat_margin_ms``, or ``controller.heartbeat_timeout_ms`` for
+    every drive; a drive with no heartbeat (0x1017 = 0) is not watched (CiA 301: a consumer
+    time with no producer is never met)."""
+    c = s.controller
+    return [None if not producer else
+            (c.heartbeat_timeout_ms if c.heartbeat_timeout_ms is not None else producer + c.heartbeat_margin_ms) / 1e3
+            for producer in heartbeat_producers_ms(s)]
+
+
 def _bad(key: str, expected: str, got: Any) -> DrivesError:
     return DrivesError(f"{key}: expected {expected}, got {got!r}")
 
@@ -198,6 +224,26 @@ def check(s: Scenario) -> None:
         all_plans = plans(s)
     except OSError as exc:
         raise DrivesError(f"drives.eds: cannot read {exc.filename!r} ({exc.strerror})") from None
+    sync_us = round(1e6 / s.timing.rate_hz)
+    for name, cfg in s.drives.items():
+        hb = cfg.heartbeat_consumer_ms
+        if hb and hb < s.master.heartbeat_ms:
+            # the drive would declare the master lost between two of its heartbeats
+            raise _bad(f"drives.{name}.heartbeat_consumer_ms",
+                       f"0 or at least the master's own heartbeat period (master.heartbeat_ms = "
+                       f"{s.master.heartbeat_ms} ms)", hb)
+        if cfg.sync_period_us not in (None, 0, sync_us):
+            # CiA 301 0x1006 is the SYNC interval: a consumer times out at 1.5 x 0x1006
+            raise _bad(f"drives.{name}.sync_period_us",
+                       f"0 (no SYNC monitoring) or the master's SYNC period 1e6 / timing.rate_hz = {sync_us} µs",
+                       cfg.sync_period_us)
+    timeout = s.controller.heartbeat_timeout_ms
+    if timeout is not None:
+        for plan, producer in zip(all_plans, heartbeat_producers_ms(s, all_plans)):
+            if producer and timeout <= producer:
+                raise _bad("controller.heartbeat_timeout_ms",
+                           f"more than drive node {plan.node}'s heartbeat period 0x1017 = {producer} ms "
+                           "(or null: each drive's 0x1017 + controller.heartbeat_margin_ms)", timeout)
     for plan in all_plans:
         where = f"drives.{plan.node}" if str(plan.node) in s.drives else "drives.default"
         device = plan.od.get(0x1000)

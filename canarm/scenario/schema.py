@@ -279,8 +279,13 @@ class Controller(_Section):
     accel_cutoff_hz: Annotated[Optional[Positive], Meta(
         description="low-pass on the differenced velocity (null: none), Hz")] = None
     bringup_timeout_s: Annotated[float, Meta(gt=0, description="the master's timeout per bring-up step, s")] = 0.5
-    heartbeat_timeout_ms: Annotated[float, Meta(
-        gt=0, description="a heartbeat older than this quick-stops every drive, ms")] = 250.0
+    heartbeat_timeout_ms: Annotated[Optional[Positive], Meta(
+        description="the master's heartbeat consumer: a drive's heartbeat older than this quick-stops every "
+                    "drive, ms (null: each drive's own 0x1017 + heartbeat_margin_ms; a drive with no heartbeat "
+                    "(0x1017 = 0) is not watched)")] = None
+    heartbeat_margin_ms: Annotated[float, Meta(
+        ge=0, description="what the heartbeat consumer allows beyond each drive's 0x1017, ms (a 100 ms heartbeat "
+                          "is watched at 250 ms)")] = 150.0
     max_missed_feedback: Annotated[int, Meta(ge=1, description="missing TPDO1 in a row that quick-stop")] = 3
     recovery: Annotated[bool, Meta(description="after a quick stop: fault reset and enable again")] = False
     max_recoveries: Annotated[int, Meta(ge=0, description="at most this many recoveries")] = 3
