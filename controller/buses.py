@@ -116,6 +116,13 @@ class MasterGroup:
     def take_bootups(self) -> list[tuple[float, int]]:
         return sorted((t, off + j) for m, off in zip(self.masters, self._offsets) for t, j in m.take_bootups())
 
+    @property
+    def left_operational(self) -> list[int]:
+        return [off + j for m, off in zip(self.masters, self._offsets) for j in m.left_operational]
+
+    def take_left_operational(self) -> list[int]:
+        return [off + j for m, off in zip(self.masters, self._offsets) for j in m.take_left_operational()]
+
     def torques_Nm(self, raws: Sequence[int]) -> list[float]:
         out: list[float] = []
         for m, off, n in zip(self.masters, self._offsets, self._sizes):
@@ -285,6 +292,10 @@ class MasterGroup:
     @property
     def rx_errors(self) -> Counter:
         return sum((m.rx_errors for m in self.masters), Counter())
+
+    @property
+    def ignored(self) -> Counter:
+        return sum((m.ignored for m in self.masters), Counter())
 
     @property
     def error_frames(self) -> int:

@@ -52,6 +52,9 @@ def _no_counter(counter: int) -> bytes:
     """A SYNC without a counter: 0 data bytes (0x1019 = 0)."""
     return b""
 
+_NMT_OPERATIONAL = NmtState.OPERATIONAL
+
+
 class CanMaster:
     """Master for the drives ``nodes`` (joint j is driven by ``nodes[j]``) on ``bus``."""
 
@@ -86,10 +89,12 @@ class CanMaster:
         self.nmt_states: list[NmtState | None] = [None] * n
         self.booted = [False] * n
         self.bootups: list[tuple[float, int]] = []  # (receipt time, joint) of each boot-up, unread
+        self.left_operational: list[int] = []  # joints whose heartbeat left operational, unread
         self.emcy: list[tuple[float, int, Emcy]] = []  # (receipt time, joint, frame), unread
         self.sdo_inbox: list[list[bytes]] = [[] for _ in range(n)]  # SDO responses, unread
         self.sdo_listening = [False] * n  # a commissioning of drive j waits for its answers
         self.error_frames = 0
+        self.ignored: Counter = Counter()  # 29-bit ("extended") and RTR ("remote") frames, never handled
         self.sent = 0  # frames sent in all
         # frames sent and received, by (kind, data length): plain dicts, not Counters (a dict
         # subclass misses the interpreter's fast path for d[k] += 1, and this runs per frame)
@@ -158,6 +163,11 @@ class CanMaster:
         self.states[j] = None
         self.fresh[j] = False
         self._rpdo_out[j] = ()
+
+    def take_left_operational(self) -> list[int]:
+        """The joints whose heartbeat reported leaving operational since the last call."""
+        out, self.left_operational = self.left_operational, []
+        return out
 
     def take_bootups(self) -> list[tuple[float, int]]:
         """The boot-ups received since the last call, as (receipt time, joint)."""
@@ -254,13 +264,8 @@ class CanMaster:
     # ------------------------------------------------------------------ receiving
     def handle(self, msg: can.Message) -> None:
         cid = msg.arbitration_id
-        if msg.is_error_frame:
-            self.error_frames += 1
-            self._rx["error_frame", 0] = self._rx.get(("error_frame", 0), 0) + 1
-            if self.listener is not None:
-                if self.channel_name is not None:
-                    msg.channel = self.channel_name
-                self.listener.on_message_received(msg)
+        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+            self._not_canopen(msg)
             return
         entry = self._tpdo_in.get(cid)
         try:
@@ -293,6 +298,10 @@ class CanMaster:
                 j = self._joint_of_heartbeat[cid]
                 hb = decode_heartbeat(self.nodes[j], msg.data)
                 self.heartbeat_s[j] = self.now_s
+                if self.nmt_states[j] is _NMT_OPERATIONAL and hb.state is not _NMT_OPERATIONAL:
+                    # left operational by itself (0x1029 error behaviour) or by another's NMT:
+                    # no RPDO reaches it now (the supervisor stops, the recovery restarts it)
+                    self.left_operational.append(j)
                 self.nmt_states[j] = hb.state
                 if hb.state is NmtState.BOOTUP:
                     self.booted[j] = True
@@ -318,6 +327,23 @@ class CanMaster:
             if self.channel_name is not None:
                 msg.channel = self.channel_name
             msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
+            self.listener.on_message_received(msg)
+
+    def _not_canopen(self, msg: can.Message) -> None:
+        """An error frame, or a frame no CANopen service uses: CANopen is 11-bit with data
+        (CiA 301), so a 29-bit id 0x702 is no boot-up and an RTR to 0x181 no TPDO1 (CANopenNode's
+        receive filters match IDE and RTR too).  Counted by kind and logged, never handled."""
+        if msg.is_error_frame:
+            self.error_frames += 1
+            key = ("error_frame", 0)
+        else:
+            kind = "extended" if msg.is_extended_id else "remote"
+            self.ignored[kind] += 1
+            key = (kind, len(msg.data))
+        self._rx[key] = self._rx.get(key, 0) + 1
+        if self.listener is not None:
+            if self.channel_name is not None:
+                msg.channel = self.channel_name
             self.listener.on_message_received(msg)
 
     @property

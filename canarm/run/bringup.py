@@ -76,6 +76,7 @@ class Bringup:
         self._step_since: list[tuple[object, float]] = [(None, 0.0)] * len(master.nodes)  # (state, since) per drive
         self.again: list[int] = []  # joints being commissioned again after a reboot
         self.heartbeats = heartbeats if heartbeats is not None else [True] * len(master.nodes)
+        self._nmt_started: dict[int, float] = {}  # joint -> NMT start sent in recovery
 
     def restart(self, t_bus: float) -> None:
         """A new phase starts its timeouts now."""
@@ -273,12 +274,27 @@ class Bringup:
 
     def reenable(self, t_bus: float, zeros: list[float]) -> bool | None:
         """After a quick stop: True once re-enabled with fresh feedback, None once recovery has
-        taken too long (4 bring-up timeouts), else False with the next step sent."""
+        taken too long (4 bring-up timeouts), else False with the next step sent.  A drive whose
+        heartbeat says it left operational (0x1029 error behaviour: CiA 301's default 0 goes to
+        pre-operational) is NMT-started again first, once per bring-up timeout: no RPDO of the
+        enable sequence reaches it before."""
         m = self.master
         if m.all_enabled and m.all_fresh and not self.again:
             return True
         if t_bus - self.since > 4 * self.timeout_s:
             return None
+        for j, st in enumerate(m.nmt_states):
+            if st is NmtState.PRE_OPERATIONAL or st is NmtState.STOPPED:
+                if j in self.again:
+                    continue  # commissioned again: NMT start when that is done
+                sent = self._nmt_started.get(j)
+                if sent is None or t_bus - sent > self.timeout_s:
+                    self._nmt_started[j] = t_bus
+                    m.send_nmt(NmtCommand.START, t_bus, m.nodes[j])
+                    self.event(t_bus, m.nodes[j], "nmt_start", f"its heartbeat reports {st.name}: NMT start "
+                               "again, then the enable sequence")
+            else:
+                self._nmt_started.pop(j, None)
         m.write(zeros, m.enable_controlwords(), t_bus)
         return False
 

@@ -21,7 +21,9 @@ import can
 
 from controller.buses import MasterGroup
 from controller.node import CanMaster
+from protocol import sdo as _sdo
 from protocol.cia402 import ControlCommand
+from protocol.frames import NmtState
 
 from ..commission.plans import commissioners
 from ..scenario.drives import heartbeat_consumer_s
@@ -46,6 +48,10 @@ class Phase(Enum):
     SHUTDOWN = "shutting down"
     DONE = "done"
 
+
+#: The quick stop by SDO, for a drive no RPDO reaches (an expedited download of 0x6040).
+_SDO_QUICK_STOP = _sdo.encode_request(_sdo.InitiateDownload(
+    0x6040, 0, True, 2, int(ControlCommand.QUICK_STOP).to_bytes(2, "little")))
 
 #: Read every cycle: module globals, not enum attribute lookups.
 _RUN, _BOOT, _CONFIGURE = Phase.RUN, Phase.BOOT, Phase.CONFIGURE
@@ -235,6 +241,7 @@ class ControllerLoop:
         self._event(t_bus, node, kind, detail)
         self.master.write(self._zeros, [ControlCommand.QUICK_STOP] * len(self._zeros), t_bus)
         self._event(t_bus, None, "quick_stop", "quick stop sent to every drive")
+        self._stop_off_pdo(t_bus)
         self._last_torque = list(self._zeros)
         if self._recovery and self._recoveries_left > 0:
             self._recoveries_left -= 1
@@ -243,6 +250,17 @@ class ControllerLoop:
         else:
             self._stop_reason = f"{kind}: {detail}"
             self._enter(Phase.SHUTDOWN, t_bus)
+
+    def _stop_off_pdo(self, t_bus: float) -> None:
+        """A drive that is not operational takes no RPDO: in pre-operational the quick stop goes
+        by SDO (0x6040 = quick stop, acted on at once); a stopped drive takes nothing but NMT,
+        and has applied its 0x6007 reaction on entering STOPPED (CiA 402)."""
+        m = self.master
+        for j, st in enumerate(m.nmt_states):
+            if st is NmtState.PRE_OPERATIONAL and not m.sdo_listening[j]:  # not while it is commissioned
+                m.send_sdo(j, _SDO_QUICK_STOP, t_bus)
+                self._event(t_bus, m.nodes[j], "quick_stop_sdo", "pre-operational: quick stop by SDO (0x6040 = "
+                            f"0x{int(ControlCommand.QUICK_STOP):04X}), no RPDO reaches it")
 
     def _rebooted(self, t_bus: float) -> None:
         """A boot-up past NMT start: the drive reset itself (a watchdog, a brown-out) and is

@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 from controller.bus_integrity import emcy_quick_stops
 from controller.node import CanMaster
 from protocol.cia402 import PowerState
+from protocol.frames import NmtState
 
 Finding = tuple["int | None", str, str]  # (node, kind, detail)
 EventFn = Callable[[float, "int | None", str, str], None]
@@ -69,6 +70,10 @@ class Supervisor:
         foreign = self.foreign(t_bus)
         if foreign is not None:
             return foreign
+        if m.left_operational:  # edge-triggered by a heartbeat: nothing to do in the common cycle
+            left = self.left_operational()
+            if left is not None:
+                return left
         heartbeats = m.heartbeat_s
         for nd, j, timeout in self._watched:
             hb = heartbeats[j]
@@ -99,6 +104,19 @@ class Supervisor:
                 if not self.record_feedback_loss:
                     return m.nodes[j], "feedback_lost", f"no TPDO1 for {missed[j]} cycles"
                 self._would_fault(t_bus, m.nodes[j], missed[j])
+        return None
+
+    def left_operational(self) -> Finding | None:
+        """A drive whose heartbeat says it left operational (its 0x1029 error behaviour, an NMT
+        command from elsewhere): no RPDO reaches it, so every drive is stopped (the loop stops
+        it by SDO) and the recovery NMT-starts it again."""
+        m = self.master
+        states = m.nmt_states
+        for j in m.take_left_operational():
+            st = states[j]
+            if st is not None and st is not NmtState.OPERATIONAL:
+                return m.nodes[j], "drive_left_operational", (f"its heartbeat reports {st.name}: no RPDO reaches "
+                                                              "it (its 0x1029 error behaviour, or another's NMT)")
         return None
 
     def foreign(self, t_bus: float) -> Finding | None:
