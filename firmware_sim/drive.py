@@ -232,6 +232,8 @@ class DriveSimulator:
                     g = groups[key] = _SyncGroup([], [], key[2], prev.count if prev is not None else 0)
                 g.drives.append(d)
                 g.joints.append(j)
+                if ErrorCode.SYNC_LENGTH in d.errors:
+                    g.error = True  # a new 0x1019 moved it here: the next good SYNC clears it
         self._sync_groups = groups
         syncs: dict[int, list[list[_SyncGroup]]] = {}
         for (cob, b, _), g in groups.items():

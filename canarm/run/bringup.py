@@ -250,6 +250,7 @@ class Bringup:
         for j in [j for j in self.again if self.commissioners[j].done]:
             self.again.remove(j)
             m.send_nmt(NmtCommand.START, t_bus, m.nodes[j])
+            self._nmt_started[j] = t_bus  # its heartbeat says operational by the next cycle
             self.event(t_bus, m.nodes[j], "nmt_start", "commissioned again after its reboot; NMT start sent")
         return not self.again
 
