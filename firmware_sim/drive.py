@@ -627,23 +627,23 @@ class DriveSimulator:
         if group is None:
             group = self._syncs[self.drives[0].comm.sync_cob_id][bus][0]
         drives = group.drives
-        running = False
-        for d in drives:
-            nmt = d.nmt
-            if nmt is _OPERATIONAL:
-                running = True
-                d.last_sync_s = timestamp
-            elif nmt is _PRE_OPERATIONAL:
-                d.last_sync_s = timestamp  # the SYNC watchdog runs in pre-operational too (CO_SYNC_process)
-                if d.power.state in POWERED:
-                    running = True  # its CiA 402 application (a quick stop's ramp) runs on
         if group.error:
             group.error = False
             for d in drives:
                 self._clear_error(d, ErrorCode.SYNC_LENGTH, timestamp)
         self.last_sync_s = timestamp
-        if not running:
-            return  # SYNC is for PDO communication, which only runs in operational
+        for d in drives:
+            if d.nmt is _OPERATIONAL:
+                break
+        else:
+            running = False
+            for d in drives:
+                if d.nmt is _PRE_OPERATIONAL:
+                    d.last_sync_s = timestamp  # the SYNC watchdog runs in pre-operational too (CO_SYNC_process)
+                    if d.power.state in POWERED:
+                        running = True  # its CiA 402 application (a quick stop's ramp) runs on
+            if not running:
+                return  # SYNC is for PDO communication, which only runs in operational
         # The first SYNC of a cycle time moves the arm; the other buses' SYNCs of the same cycle
         # only latch and sample their own drives.
         first = timestamp != self._last_cycle_s
@@ -661,6 +661,7 @@ class DriveSimulator:
             # outside operational no RPDO is buffered: the drive follows its dictionary (a
             # controlword written by SDO) as CANopenNode's application does in any NMT state
             if d.nmt is not _STOPPED:
+                d.last_sync_s = timestamp  # the SYNC watchdog's timer (CO_SYNC_process)
                 d.latch(elapsed_s)
         if first:
             self._next_noise()
@@ -714,19 +715,16 @@ class DriveSimulator:
                     send(cob, data, t_s)
             if d.power.state not in POWERED:
                 continue
-            faulted = False
             for slot in d.deadline_rpdos:  # each RPDO's own deadline (CO_RPDO_process)
                 last = slot.last_s
                 if last is not None and t_s - last > slot.deadline_s + 1e-9 and \
                         self._watchdog_expired(d, "rpdo", t_s, t_s - last, slot.deadline_s, slot.number):
-                    faulted = True
-                    break
-            if faulted:
-                continue  # faulted: the SYNC watchdog has nothing left to stop
-            sync_timeout = d.sync_timeout_s
-            last = d.last_sync_s
-            if sync_timeout and last is not None and t_s - last > sync_timeout + 1e-9:
-                self._watchdog_expired(d, "sync", t_s, t_s - last, sync_timeout)
+                    break  # faulted: the SYNC watchdog has nothing left to stop
+            else:
+                sync_timeout = d.sync_timeout_s
+                last = d.last_sync_s
+                if sync_timeout and last is not None and t_s - last > sync_timeout + 1e-9:
+                    self._watchdog_expired(d, "sync", t_s, t_s - last, sync_timeout)
 
     last_tick_s: float | None = None
 
