@@ -170,8 +170,11 @@ def _fuzz(rng: random.Random) -> tuple[bytes, int | None, int]:
         return rng.randbytes(rng.choice((0, 3, 7))), None, node  # not 8 bytes: ignored
     if kind == 11:
         return down(0x6060, 0, bytes([rng.randrange(1, 10)])), A.VALUE_RANGE, node  # unsupported modes
-    if kind == 12:  # accepted (0: no abort); it acts at the next SYNC, where RPDO1's own controlword wins
-        return down(0x6040, 0, struct.pack("<H", rng.randrange(0x10000))), 0, node
+    if kind == 12:  # accepted (0: no abort) and acted on at once (CANopenNode writes the OD variable at once):
+        # the controlword the master sends anyway, or a target torque that RPDO1 writes again before the SYNC
+        if rng.randrange(2):
+            return down(0x6040, 0, struct.pack("<H", 0x000F)), 0, node
+        return down(0x6071, 0, struct.pack("<h", rng.randrange(-1000, 1000))), 0, node
     return down(0x6076, 0, struct.pack("<I", rng.randrange(1, 10**6))), A.DEVICE_STATE, node  # scaling, powered
 
 

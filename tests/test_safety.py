@@ -352,6 +352,8 @@ class _Msg:
     """The few fields CanMaster.handle reads from a can.Message."""
 
     is_error_frame = False
+    is_extended_id = False  # CANopen's frames: 11-bit, with data
+    is_remote_frame = False
     channel = None
 
     def __init__(self, cid: int, data: bytes) -> None:
