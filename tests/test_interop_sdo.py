@@ -20,12 +20,15 @@ GROUP = "239.74.163.3"
 
 
 @needs_netns
-def test_python_canopen_p402_over_sdo_alone_enables_and_reads_the_moving_position(tmp_path: Path) -> None:
+@pytest.mark.parametrize("when", ["sync-first", "sync-late"])
+def test_python_canopen_p402_over_sdo_alone_enables_and_reads_the_moving_position(tmp_path: Path, when: str) -> None:
+    """``sync-late``: the enable sequence by SDO in operational before any SYNC (each write
+    acts at once, although a synchronous RPDO maps 0x6040), the SYNC only for the torque."""
     pytest.importorskip("msgpack")
     eds = tmp_path / "canarm-drive.eds"
     assert main(["eds", "--out", str(eds)]) == 0  # the master gets only the EDS
     p = subprocess.run([str(IN_PRIVATE_NET), sys.executable, str(INTEROP / "p402_sdo_master.py"), GROUP, str(eds),
-                        str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+                        str(tmp_path), when], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
     seen = json.loads(p.stdout.strip().splitlines()[-1])
     assert seen["pdo_view"] == [0, 0]  # nothing by PDO

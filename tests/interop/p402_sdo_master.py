@@ -9,7 +9,11 @@ It does only what python-canopen's documentation tells its user: the EDS from ``
 object of the drive's configuration.  Run inside ``scripts/in-private-net``
 (tests/test_interop_sdo.py does); prints one JSON object with what it saw.
 
-    usage: p402_sdo_master.py GROUP EDS OUT_DIR
+With ``sync-late`` the master enables the drive in operational before it starts its SYNC
+(the controlword by SDO acts at once, as CANopenNode writes the OD variable at once), and
+starts the SYNC only for the target torque.
+
+    usage: p402_sdo_master.py GROUP EDS OUT_DIR [sync-late]
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ import p402_master  # noqa: E402
 
 NODE = 1
 SYNC_PERIOD_S = 0.01
+
+
+SYNC_LATE = False
 
 
 def main(group: str, eds: str, out_dir: str) -> dict:
@@ -48,12 +55,15 @@ def _master(group: str, eds: str) -> dict:
         seen["pdo_view"] = [len(node.rpdo_pointers), len(node.tpdo_pointers)]
         seen["state_pre_operational"] = node.state  # 0x6041 by SDO before any SYNC
         seen["position_pre_operational"] = node.sdo["Position actual value"].raw
-        network.sync.start(SYNC_PERIOD_S)
+        if not SYNC_LATE:
+            network.sync.start(SYNC_PERIOD_S)
         node.nmt.state = "OPERATIONAL"
         node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
         seen["op_mode"] = node.op_mode
         node.state = "OPERATION ENABLED"
         seen["state"] = node.state
+        if SYNC_LATE:
+            network.sync.start(SYNC_PERIOD_S)
         p0 = node.sdo["Position actual value"].raw
         node.sdo["Target torque"].raw = 400  # 40 % of 0x6076: 40 Nm at joint 1
         time.sleep(0.5)
@@ -72,4 +82,5 @@ def _master(group: str, eds: str) -> dict:
 
 
 if __name__ == "__main__":
+    SYNC_LATE = sys.argv[4:5] == ["sync-late"]
     print(json.dumps(main(*sys.argv[1:4])))
