@@ -53,6 +53,7 @@ def _no_counter(counter: int) -> bytes:
     return b""
 
 _NMT_OPERATIONAL = NmtState.OPERATIONAL
+_NOT_OPERATIONAL = (NmtState.PRE_OPERATIONAL, NmtState.STOPPED)  # a boot-up has its own path
 
 
 class CanMaster:
@@ -298,7 +299,7 @@ class CanMaster:
                 j = self._joint_of_heartbeat[cid]
                 hb = decode_heartbeat(self.nodes[j], msg.data)
                 self.heartbeat_s[j] = self.now_s
-                if self.nmt_states[j] is _NMT_OPERATIONAL and hb.state is not _NMT_OPERATIONAL:
+                if self.nmt_states[j] is _NMT_OPERATIONAL and hb.state in _NOT_OPERATIONAL:
                     # left operational by itself (0x1029 error behaviour) or by another's NMT:
                     # no RPDO reaches it now (the supervisor stops, the recovery restarts it)
                     self.left_operational.append(j)

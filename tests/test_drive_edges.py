@@ -125,6 +125,20 @@ def test_the_rpdo_deadline_waits_for_the_first_rpdo_after_nmt_start() -> None:
     assert n.sim.states == [PowerState.FAULT] * 2
 
 
+def test_a_quick_stop_by_sdo_acts_in_pre_operational() -> None:
+    """Powered in pre-operational (no RPDO reaches it): a quick stop written by SDO takes the
+    torque off at the next SYNC (0x605A = 0), as the drive's application runs there too."""
+    n = Node()
+    n.enable()
+    n.rpdo1(C.ENABLE_OPERATION, 500)
+    n.sync()
+    assert n.sim.drives[0].active_torque_raw == 500
+    n.nmt(NmtCommand.ENTER_PRE_OPERATIONAL, 1)
+    n.ok(1, 0x6040, 0, C.QUICK_STOP)
+    n.sync()
+    assert n.sim.drives[0].active_torque_raw == 0 and n.state() is PowerState.SWITCH_ON_DISABLED
+
+
 # ---------------------------------------------------------------------------- SYNC per node and bus
 
 def test_sync_cob_id_is_per_drive() -> None:
