@@ -734,7 +734,7 @@ class DriveSimulator:
         number ``rpdo``) or "sync" (factor x 0x1006).  The watchdog policy
         (firmware_sim/watchdog.py) decides whether the drive faults (True) or only records the
         gap (False)."""
-        if not self.watchdog.expired(kind, t_s, d.node, gap_s, threshold_s):
+        if not self.watchdog.expired(kind, t_s, d.node, gap_s, threshold_s, rpdo if kind == "rpdo" and rpdo > 1 else 0):
             return False  # recorded, not faulted
         if kind == "rpdo":
             what = "RPDO" if rpdo == 1 else f"RPDO{rpdo}"  # RPDO1's words as before

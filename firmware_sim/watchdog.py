@@ -28,22 +28,28 @@ class WatchdogPolicy:
         self.mode = mode
         self.enforce = mode == "enforce"
         self.events: list[dict[str, Any]] = [] if events is None else events
-        self._open: dict[tuple[str, int], tuple[float, dict[str, Any]]] = {}  # (watchdog, node) → (gap start, event)
+        # (watchdog, node, which RPDO) → (gap start, event)
+        self._open: dict[tuple[str, int, int], tuple[float, dict[str, Any]]] = {}
 
-    def expired(self, watchdog: str, t_s: float, node: int, gap_s: float, threshold_s: float) -> bool:
+    def expired(self, watchdog: str, t_s: float, node: int, gap_s: float, threshold_s: float, rpdo: int = 0) -> bool:
+        """``rpdo``: for the "rpdo" watchdog of an RPDO other than RPDO1, its number (each
+        RPDO's deadline is its own gap)."""
         if self.enforce:
             return True
         start = t_s - gap_s
-        key = (watchdog, node)
+        key = (watchdog, node, rpdo)
         last = self._open.get(key)
         if last is not None and abs(last[0] - start) < 1e-6:  # the same gap, seen again
             ev = last[1]
             ev["gap_ms"] = max(ev["gap_ms"], gap_s * 1e3)
-            ev["detail"] = _detail(watchdog, ev["gap_ms"], ev["threshold_ms"])
+            ev["detail"] = (f"RPDO{rpdo}: " if rpdo else "") + _detail(watchdog, ev["gap_ms"], ev["threshold_ms"])
             return False
         ev = {"t_s": t_s, "source": "drive", "node": node, "kind": "watchdog_would_fault",
               "detail": _detail(watchdog, gap_s * 1e3, threshold_s * 1e3),
               "watchdog": watchdog, "gap_ms": gap_s * 1e3, "threshold_ms": threshold_s * 1e3}
+        if rpdo:
+            ev["rpdo"] = rpdo
+            ev["detail"] = f"RPDO{rpdo}: " + ev["detail"]
         self._open[key] = (start, ev)
         self.events.append(ev)
         return False

@@ -68,6 +68,26 @@ def test_an_unrelated_sdo_write_keeps_the_rpdo_timers_running() -> None:
     assert n.state() is PowerState.FAULT and ErrorCode.RPDO_TIMEOUT in _codes(n, 1)
 
 
+def test_recorded_rpdo_deadlines_are_one_event_per_rpdo_and_gap() -> None:
+    """drive.watchdogs: record: RPDO1 and RPDO2 lost 5 µs apart are two gaps, each one event
+    that grows (not an event per check, the two deadlines taking turns)."""
+    n = Node("drive.watchdogs=record")
+    _split_rpdos(n, 1)
+    n.ok(1, 0x1400, 5, 20)
+    n.ok(1, 0x1401, 5, 20)
+    n.ok(1, 0x6060, 0, 10, "<b")
+    n.nmt(NmtCommand.START, 1)
+    for cw in (C.SHUTDOWN, C.SWITCH_ON, C.ENABLE_OPERATION):
+        n.sim.handle(0x201, struct.pack("<H", cw), n.t)
+        n.sim.handle(0x301, struct.pack("<h", 100), n.t + 5e-6)
+        n.sync()
+    for _ in range(60):
+        n.tick(T)
+    recorded = [e for e in n.sim.events if e["kind"] == "watchdog_would_fault"]
+    assert sorted(e.get("rpdo", 1) for e in recorded) == [1, 2], recorded
+    assert all(e["gap_ms"] > 55 for e in recorded) and n.state() is PowerState.OPERATION_ENABLED
+
+
 # ---------------------------------------------------------------------------- NMT states
 
 def test_the_sync_watchdog_runs_in_pre_operational() -> None:
