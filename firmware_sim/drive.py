@@ -25,8 +25,9 @@ one-period transport delay of any SYNC-driven CAN servo.
 
 Around that cycle sits what a trusted drive does on its own (`tick`, called often with the
 current time): the NMT state (boot-up, pre-operational, operational, stopped; PDOs only in
-operational), the heartbeat producer, the RPDO deadline (0x14xx:05: no valid RPDO for that
-long → fault, EMCY 0x8250), the SYNC watchdog (no SYNC for 1.5 x 0x1006 → fault), the
+operational), the heartbeat producer, each RPDO's own deadline (0x14xx:05: no valid frame of
+that RPDO for that long → fault, EMCY 0x8250), the SYNC watchdog of each node's own SYNC
+(0x1005, 0x1019; no SYNC for 1.5 x 0x1006 → fault, in pre-operational too), the
 consumer heartbeat (the master's heartbeat lost → EMCY 0x8130 and the 0x6007 reaction), the
 SDO server's timeout, event-driven TPDOs, EMCY frames for every fault and for
 malformed frames, and the quick-stop and fault reactions (torque off, or a torque ramp then
@@ -34,7 +35,7 @@ off).  A joint whose power stage is off is held by its holding brake.
 
 One node's state and its SYNC step (`Drive`, `DriveConfig`) live in `firmware_sim.axis`.
 
-One module on purpose, about 700 lines: the simulator of all nodes on their buses, its frame
+One module on purpose, about 820 lines: the simulator of all nodes on their buses, its frame
 dispatch and the CiA 301 services around the cycle (NMT edges, EMCY and the error objects),
 which share the per-bus tables and each node's state; one node's state is in
 `firmware_sim.axis`.  How the drive behaves as a CiA 301 / 402 device, item by item with its
@@ -385,6 +386,7 @@ class DriveSimulator:
         target = ERROR_BEHAVIOUR.get(d.comm.values[(0x1029, 1)])  # type: ignore[arg-type]
         if target is not None and d.nmt is NmtState.OPERATIONAL:
             d.nmt = target
+            d.pending.clear()  # no RPDO is processed outside operational (CO_RPDO_process)
             self._event(t_s, d.node, "nmt_state", f"OPERATIONAL -> {target.name} (0x1029 error behaviour)")
             if target is NmtState.STOPPED:
                 d.sdo.reset()
