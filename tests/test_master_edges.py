@@ -143,3 +143,24 @@ def test_recovery_nmt_starts_a_drive_that_left_operational() -> None:
     i = kinds.index(("controller", 2, "drive_left_operational"))
     assert ("controller", 2, "nmt_start") in kinds[i:] and ("controller", None, "recovered") in kinds[i:]
     assert [k for k in kinds if k[2] == "recovered"]
+
+
+def test_a_stopped_powered_drive_is_stopped_by_nmt_and_sdo_then_started_again(tmp_path: Path) -> None:
+    """Node 2 watches the master's heartbeat (0x1016 = 300 ms), with no 0x6007 reaction and
+    0x1029 = 2: the master's heartbeat lost takes it to STOPPED with its power stage on.  The
+    master sees STOPPED in its heartbeat, sends NMT enter pre-operational and the quick stop by
+    SDO (CiA 402: entering pre-operational is no 0x6007 event), then NMT-starts it in the
+    recovery; the run completes."""
+    r = run_lockstep(scn.load("paper", [
+        "timing.duration_s=3", "output.plots=false", "controller.recovery=true",
+        "drives.2.heartbeat_consumer_ms=300", "drives.2.sdo=[[0x6007, 0, 0], [0x1029, 1, 2]]",
+        "faults=[{kind: drop, frames: [HEARTBEAT], from: controller, t_start_s: 1.0, t_end_s: 1.5}]"]), tmp_path)
+    rep = build_report(r)
+    assert rep["status"] == "completed", rep.get("error")
+    drive = [e for e in rep["events"] if e["source"] == "drive" and e["node"] == 2]
+    assert any("-> STOPPED" in e["detail"] for e in drive if e["kind"] == "nmt_state")
+    log = (tmp_path / "bus.log").read_text().splitlines()
+    nmt = [i for i, x in enumerate(log) if " 000#8002 " in x]  # enter pre-operational, node 2
+    sdo = [i for i, x in enumerate(log) if " 602#2B40600002000000 " in x]  # 0x6040 = quick stop
+    assert nmt and sdo and nmt[0] < sdo[0]
+    assert [e for e in rep["events"] if e["kind"] == "recovered"]

@@ -23,7 +23,7 @@ from controller.buses import MasterGroup
 from controller.node import CanMaster
 from protocol import sdo as _sdo
 from protocol.cia402 import ControlCommand
-from protocol.frames import NmtState
+from protocol.frames import NmtCommand, NmtState
 
 from ..commission.plans import commissioners
 from ..scenario.drives import heartbeat_consumer_s
@@ -253,14 +253,23 @@ class ControllerLoop:
 
     def _stop_off_pdo(self, t_bus: float) -> None:
         """A drive that is not operational takes no RPDO: in pre-operational the quick stop goes
-        by SDO (0x6040 = quick stop, acted on at once); a stopped drive takes nothing but NMT,
-        and has applied its 0x6007 reaction on entering STOPPED (CiA 402)."""
+        by SDO (0x6040 = quick stop, acted on at once); a stopped drive takes nothing but NMT, so
+        it is sent to pre-operational first (not one of CiA 402's 0x6007 events: its power stage
+        keeps doing what it did, e.g. with 0x6007 = 0) and then quick-stopped by SDO."""
         m = self.master
+        word = f"0x6040 = 0x{int(ControlCommand.QUICK_STOP):04X}"
         for j, st in enumerate(m.nmt_states):
-            if st is NmtState.PRE_OPERATIONAL and not m.sdo_listening[j]:  # not while it is commissioned
+            if m.sdo_listening[j]:
+                continue  # being commissioned: its SDO channel is commissioning's
+            if st is NmtState.STOPPED:
+                m.send_nmt(NmtCommand.ENTER_PRE_OPERATIONAL, t_bus, m.nodes[j])
                 m.send_sdo(j, _SDO_QUICK_STOP, t_bus)
-                self._event(t_bus, m.nodes[j], "quick_stop_sdo", "pre-operational: quick stop by SDO (0x6040 = "
-                            f"0x{int(ControlCommand.QUICK_STOP):04X}), no RPDO reaches it")
+                self._event(t_bus, m.nodes[j], "quick_stop_sdo", f"stopped: NMT enter pre-operational, then quick "
+                            f"stop by SDO ({word}), no RPDO reaches it")
+            elif st is NmtState.PRE_OPERATIONAL:
+                m.send_sdo(j, _SDO_QUICK_STOP, t_bus)
+                self._event(t_bus, m.nodes[j], "quick_stop_sdo", f"pre-operational: quick stop by SDO ({word}), "
+                            "no RPDO reaches it")
 
     def _rebooted(self, t_bus: float) -> None:
         """A boot-up past NMT start: the drive reset itself (a watchdog, a brown-out) and is
