@@ -92,7 +92,8 @@ def test_lockstep_bus_log_frame_counts_and_load_equal_the_runs_report(lockstep_r
         assert x["rpdo_misses"] == 0 and x["rpdo_late"] == 0
         assert {k: v["missing"] for k, v in x["tpdo_missing"].items()} == {"TPDO1": 0, "TPDO2": 0}
         assert x["tpdo_missing"]["TPDO2"]["every_syncs"] == 20  # bus.tpdo2_every
-        assert [s["state"] for s in x["nmt_states"]][:2] == ["boot-up", "operational"]
+        # the heartbeat of the 0x1017 write (pre-operational), then the one at NMT start
+        assert [s["state"] for s in x["nmt_states"]][:3] == ["boot-up", "pre-operational", "operational"]
         assert x["heartbeat"]["expected_from"] == "capture" and x["heartbeat"]["gaps"] == 0
         # the mapping the commissioning wrote, read from the capture's own SDO downloads
         assert x["heartbeat"]["expected_ms"] == 100.0
