@@ -11,11 +11,12 @@ import struct
 
 from canarm import scenario
 from canarm.run.setup import build
-from protocol import frames as pf
 from protocol import sdo
 from protocol.cia402 import ControlCommand as C
 from protocol.cia402 import ErrorCode, PowerState
-from protocol.frames import NmtCommand, NmtState
+from protocol.emcy import Emcy
+from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
+from protocol.pdo_default import Rpdo1, encode_rpdo1
 from test_drive_behaviour import T, Node, _split_rpdos
 
 
@@ -202,8 +203,8 @@ def test_a_lost_sync_on_one_bus_fires_that_bus_drives_watchdog() -> None:
         for index, sub, data in ((0x1006, 0, (1000).to_bytes(4, "little")), (0x6060, 0, b"\x0a")):
             sim.handle(0x600 + node, sdo.encode_request(sdo.InitiateDownload(index, sub, True, len(data), data)),
                        0.0, bus=bus)
-    sim.handle(0, pf.encode_nmt(pf.Nmt(NmtCommand.START, 0)), 0.0, bus=0)
-    sim.handle(0, pf.encode_nmt(pf.Nmt(NmtCommand.START, 0)), 0.0, bus=1)
+    sim.handle(0, encode_nmt(Nmt(NmtCommand.START, 0)), 0.0, bus=0)
+    sim.handle(0, encode_nmt(Nmt(NmtCommand.START, 0)), 0.0, bus=1)
     t = 0.0
     for k in range(60):
         t += T
@@ -211,7 +212,7 @@ def test_a_lost_sync_on_one_bus_fires_that_bus_drives_watchdog() -> None:
             if bus == 1 and k >= 10:
                 continue  # bus 2's SYNC (and its RPDOs) are lost from here
             cw = (C.SHUTDOWN, C.SWITCH_ON)[k] if k < 2 else C.ENABLE_OPERATION
-            sim.handle(0x200 + node, pf.encode_rpdo1(pf.Rpdo1(node, cw, 0)), t, bus=bus)
+            sim.handle(0x200 + node, encode_rpdo1(Rpdo1(node, cw, 0)), t, bus=bus)
             sim.handle(0x080, b"", t, bus=bus)
         sim.tick(t)
     assert sim.states == [PowerState.OPERATION_ENABLED, PowerState.FAULT]
@@ -234,7 +235,7 @@ def test_reset_communication_in_fault_keeps_the_error_active() -> None:
     n.sent.clear()
     n.ok(1, 0x6040, 0, C.FAULT_RESET)  # pre-operational: by SDO, at once
     assert n.state() is PowerState.SWITCH_ON_DISABLED
-    assert n.emcy(1) == [pf.Emcy(1, ErrorCode.NO_ERROR, 0, bytes(5))]
+    assert n.emcy(1) == [Emcy(1, ErrorCode.NO_ERROR, 0, bytes(5))]
     assert n.read(1, 0x1001, fmt="<B") == 0
 
 

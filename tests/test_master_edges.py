@@ -18,8 +18,8 @@ from canarm import scenario as scn
 from canarm.run.lockstep import run_lockstep
 from canarm.run.report import build_report
 from controller.node import CanMaster
-from protocol import frames as pf
-from protocol.frames import NmtState
+from protocol.nmt import NmtState
+from protocol.pdo_default import Tpdo1, encode_tpdo1
 from protocol.scaling import DriveScaling
 from test_realtime import GROUP, IN_PRIVATE_NET, ROOT, needs_netns
 
@@ -112,7 +112,7 @@ def test_the_master_ignores_29_bit_and_rtr_frames_and_counts_them() -> None:
     1, a 29-bit 0x081 no EMCY; nor is an RTR to 0x181 a TPDO1.  Each is counted."""
     m = CanMaster(_Bus(), [1, 2], DriveScaling(rated_torque_Nm=100.0, counts_per_rev=2**20), 300.0)
     m.handle(can.Message(arbitration_id=0x702, data=b"\x00", is_extended_id=True))
-    m.handle(can.Message(arbitration_id=0x181, data=pf.encode_tpdo1(pf.Tpdo1(1, 12345, 678)), is_extended_id=True))
+    m.handle(can.Message(arbitration_id=0x181, data=encode_tpdo1(Tpdo1(1, 12345, 678)), is_extended_id=True))
     m.handle(can.Message(arbitration_id=0x081, data=bytes(8), is_extended_id=True))
     m.handle(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=8, is_extended_id=False))
     assert m.bootups == [] and m.booted == [False, False] and m.nmt_states == [None, None]

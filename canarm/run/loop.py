@@ -23,7 +23,7 @@ from controller.buses import MasterGroup
 from controller.node import CanMaster
 from protocol import sdo as _sdo
 from protocol.cia402 import ControlCommand
-from protocol.frames import NmtCommand, NmtState
+from protocol.nmt import NmtCommand, NmtState
 
 from ..commission.plans import commissioners
 from ..scenario.drives import heartbeat_consumer_s

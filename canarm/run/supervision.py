@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 from controller.bus_integrity import emcy_quick_stops
 from controller.node import CanMaster
 from protocol.cia402 import PowerState
-from protocol.frames import NmtState
+from protocol.nmt import NmtState
 
 Finding = tuple["int | None", str, str]  # (node, kind, detail)
 EventFn = Callable[[float, "int | None", str, str], None]
