@@ -19,6 +19,7 @@ import numpy as np
 from canopen.objectdictionary import ObjectDictionary
 
 from protocol.echo import ECHO_REPLY_ID, ECHO_REQUEST_ID
+from protocol.errors import ProtocolError
 from protocol.frames import Function
 from protocol.od import (
     PDO_COUNT,
@@ -31,11 +32,12 @@ from protocol.od import (
     build_dictionary,
     split_map_entry,
 )
+from protocol.pdo import dictionary_variable, struct_code
 from protocol.sdo import SDO_RX_BASE, SDO_TX_BASE
 
 from ..usage import UsageError
 
-__all__ = ["KINDS", "Pdo", "Mapping", "kind_table", "pdo_bases", "TIME_COB"]
+__all__ = ["KINDS", "Pdo", "Mapping", "field_layout", "kind_table", "pdo_bases", "TIME_COB"]
 
 #: CiA 301 TIME stamp object.  canarm never sends it, so protocol does not define it; a real
 #: bus may carry it, and it is not an unknown id.
@@ -111,6 +113,11 @@ def _od_pdos(od: ObjectDictionary, node: int, source: str) -> list[Pdo]:
             out.append(Pdo(f"{'RPDO' if receive else 'TPDO'}{k + 1}", node, receive, k + 1, int(cob_value) & 0x7FF,
                            entries, int(trans) if trans is not None else None, source))
     return out
+
+
+@lru_cache(maxsize=1)
+def _reference_dictionary() -> ObjectDictionary:
+    return build_dictionary(1)
 
 
 @lru_cache(maxsize=256)
@@ -255,3 +262,23 @@ class Mapping:
                                        "entries": [f"0x{i:04X}:{s:02X}/{bits}" for i, s, bits in p.entries]}
                               for p in sorted(pdos, key=lambda p: (not p.receive, p.number))}
         return out
+
+
+def field_layout(entries: tuple[tuple[int, int, int], ...]) -> list[tuple[str, int, str]]:
+    """(name, byte offset, numpy dtype) of each mapped field; signedness from the default
+    dictionary where it has the object, unsigned otherwise (`canarm analyze --mcap` and
+    `canarm identify` read PDO fields through it)."""
+    od = _reference_dictionary()
+    out, off = [], 0
+    for index, sub, bits in entries:
+        code = None
+        try:
+            code = struct_code(dictionary_variable(od, index, sub).data_type)
+        except ProtocolError:
+            code = None
+        nbytes = bits // 8
+        signed = code is not None and code.islower()
+        if nbytes in (1, 2, 4, 8):
+            out.append((f"0x{index:04X}:{sub:02X}", off, f"<{'i' if signed else 'u'}{nbytes}"))
+        off += nbytes
+    return out

@@ -23,11 +23,9 @@ import numpy as np
 
 from protocol.cia402 import state_from_statusword
 from protocol.errors import ProtocolError
-from protocol.od import build_dictionary
-from protocol.pdo import dictionary_variable, struct_code
 
 from ..usage import UsageError
-from .mapping import Mapping
+from .mapping import Mapping, field_layout
 from .reader import ERROR, EXTENDED, open_capture
 
 __all__ = ["require_mcap", "write_capture_mcap", "write_run_mcap", "SCHEMAS"]
@@ -123,25 +121,6 @@ def _topic_name(bus: str) -> str:
     return "".join(c if c.isalnum() or c in "_-" else "_" for c in bus)
 
 
-def _field_layout(entries: tuple[tuple[int, int, int], ...]) -> list[tuple[str, int, str]]:
-    """(name, byte offset, numpy dtype) of each mapped field; signedness from the default
-    dictionary where it has the object, unsigned otherwise."""
-    od = build_dictionary(1)
-    out, off = [], 0
-    for index, sub, bits in entries:
-        code = None
-        try:
-            code = struct_code(dictionary_variable(od, index, sub).data_type)
-        except ProtocolError:
-            code = None
-        nbytes = bits // 8
-        signed = code is not None and code.islower()
-        if nbytes in (1, 2, 4, 8):
-            out.append((f"0x{index:04X}:{sub:02X}", off, f"<{'i' if signed else 'u'}{nbytes}"))
-        off += nbytes
-    return out
-
-
 def _frames(out: _Out, capture_path: Path, mapping: Mapping | None, t0_ns: int = 0) -> int:
     """Every frame onto its bus channel, and each mapped PDO decoded; returns the count."""
     cap = open_capture(capture_path)
@@ -169,7 +148,7 @@ def _frames(out: _Out, capture_path: Path, mapping: Mapping | None, t0_ns: int =
                 continue
             key = (bus, cob)
             if key not in layouts or layouts[key][0] is not p:
-                layouts[key] = (p, _field_layout(p.entries))
+                layouts[key] = (p, field_layout(p.entries))
             layout = layouts[key][1]
             raw = c.data[sel]
             cols = {name: raw[:, off:off + np.dtype(dt).itemsize].copy().view(dt).ravel().tolist()

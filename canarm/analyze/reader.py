@@ -115,8 +115,10 @@ class Capture:
     """One capture file, read once as a stream of `Chunk`s (`chunks`).  ``buses`` names the
     interfaces in order of first appearance; ``problems`` fills in as it is read."""
 
-    def __init__(self, path: Path, chunk_frames: int = CHUNK_FRAMES, progress: bool = False) -> None:
+    def __init__(self, path: Path, chunk_frames: int = CHUNK_FRAMES, progress: bool = False,
+                 label: str = "canarm analyze") -> None:
         self.path = path
+        self.label = label  # the command named on the progress lines
         self.chunk_frames = chunk_frames
         self.buses: list[str] = []
         self._bus_index: dict[str, int] = {}
@@ -142,7 +144,7 @@ class Capture:
         if now - self._last_progress >= 1.0:
             self._last_progress = now
             pct = f"{100.0 * pos / self.size:.0f} %" if self.size and pos >= 0 else "?"
-            print(f"canarm analyze: {self.path.name}: {self.frames:,} frames read ({pct})",
+            print(f"{self.label}: {self.path.name}: {self.frames:,} frames read ({pct})",
                   file=sys.stderr, flush=True)
 
     def chunks(self) -> Iterator[Chunk]:
@@ -331,8 +333,9 @@ def _sniff(path: Path) -> str:
                      f"canarm analyze reads candump -L .log, .asc, .blf, .trc, .csv, .mf4 and their .gz")
 
 
-def open_capture(path: str | Path, progress: bool = False, chunk_frames: int = CHUNK_FRAMES) -> Capture:
+def open_capture(path: str | Path, progress: bool = False, chunk_frames: int = CHUNK_FRAMES,
+                 label: str = "canarm analyze") -> Capture:
     p = Path(path)
     if not p.is_file():
         raise UsageError(f"{p}: no such capture file")
-    return Capture(p, chunk_frames, progress)
+    return Capture(p, chunk_frames, progress, label)
