@@ -111,8 +111,10 @@ def base_of(w_random: np.ndarray, names: tuple[str, ...], tol: float = 1e-8) -> 
     k = np.zeros((rank, len(names)))
     k[np.arange(rank), perm[:rank]] = 1.0
     k[:, perm[rank:]] = coef
+    order = np.argsort(perm[:rank], kind="stable")  # the base parameters in the standard ones' order
+    k, cols = k[order], perm[:rank][order]
     combos = [{names[i]: float(k[b, i]) for i in np.nonzero(k[b])[0]} for b in range(rank)]
-    return perm[:rank], k, combos
+    return cols, k, combos
 
 
 def _random_states(n: int, count: int, seed: int, lo: np.ndarray | None = None,

@@ -143,6 +143,7 @@ class _Collector:
         self.nodes = nodes
         self.sdo = SdoFollower(self._value)
         self.syncs: dict[int, list[np.ndarray]] = {}
+        self.counters: dict[int, list[np.ndarray]] = {}
         self.series: dict[tuple[int, int, str], _Series] = {}
         self.values: dict[tuple[int, int], dict[tuple[int, int], int]] = {}
         self._layouts: dict[tuple[int, int], tuple[Any, list[tuple[str, int, str]]]] = {}
@@ -191,6 +192,8 @@ class _Collector:
         sync = (kind == K["SYNC"]) & (c.dlc <= 1)
         if sync.any():
             self.syncs.setdefault(bus, []).append(c.t[sync])
+            # the SYNC counter (0x1019 > 0: one byte, 1..240); -1 where a SYNC carries none
+            self.counters.setdefault(bus, []).append(np.where(c.dlc[sync] == 1, c.data[sync, 0], -1).astype(np.int64))
         for (b, cob), p in list(self.mapping.by_cob.items()):
             if b != bus or p.node not in self.nodes or not p.entries:
                 continue
@@ -224,6 +227,27 @@ def _last_per_cycle(st: np.ndarray, t: np.ndarray, v: np.ndarray, slot: np.ndarr
     u, idx = np.unique(rev, return_index=True)
     out[slot[u]] = v[::-1][idx]
     return out
+
+
+def _slots(st: np.ndarray, counter: np.ndarray, t0: float, period: float) -> np.ndarray:
+    """Each SYNC's slot on the grid of the nominal period from ``t0``.  The steps between
+    SYNCs come from the SYNC counter where every SYNC carries one (1..240, CiA 301: a lost
+    SYNC skips a count), else from the time between them; the whole bus is then placed on
+    the grid by the median of its SYNCs' own time slots.  So two captures of one bus with
+    different timestamps (canarm's bus.log and a logger's) give the same slots, however
+    late a SYNC was."""
+    if not st.size:
+        return np.zeros(0, dtype=np.int64)
+    if (counter > 0).all() and counter.size > 1:
+        step = (np.diff(counter) - 1) % 240 + 1  # 240 -> 1 is one step
+        # more than 240 periods apart: the counter wrapped unseen; the time says how often
+        dt = np.diff(st) / period
+        step = step + 240 * np.maximum(0, np.rint((dt - step) / 240.0)).astype(np.int64)
+    else:
+        step = np.maximum(1, np.rint(np.diff(st) / period)).astype(np.int64)
+    rel = np.concatenate([[0], np.cumsum(step)])
+    offset = int(np.median(np.rint((st - t0) / period).astype(np.int64) - rel))
+    return rel + offset
 
 
 def _ffill(x: np.ndarray) -> np.ndarray:
@@ -308,7 +332,8 @@ def read_samples(capture_path: str, scenario: Any, eds: Any, joints: list[tuple[
     size = 0
     for b in set(bus_of.values()):
         st = np.concatenate(col.syncs[b]) if col.syncs.get(b) else np.zeros(0)
-        slot = np.rint((st - t0) / period).astype(np.int64)
+        counter = np.concatenate(col.counters[b]) if col.counters.get(b) else np.zeros(0, dtype=np.int64)
+        slot = _slots(st, counter, t0, period)
         first = np.concatenate([[True], np.diff(slot) > 0]) if slot.size else np.zeros(0, dtype=bool)
         sync_t[b], sync_slot[b] = st[first], slot[first]  # a second SYNC in one slot: the first counts
         size = max(size, int(slot.max()) + 1 if slot.size else 0)
