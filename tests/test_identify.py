@@ -338,18 +338,31 @@ def test_a_python_can_logger_capture_of_the_same_run_identifies_the_same_values(
     pytest.importorskip("msgpack")
     asc, out = tmp_path / "capture.asc", tmp_path / "run"
     logger = [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", GROUP, "-f", str(asc)]
+    # 250 Hz: a Python logger on a busy 2-core host keeps up with 1,250 frames/s (at 1 kHz it lost
+    # one frame in eight here, and a capture that lacks frames cannot give the same values)
+    rate = ["--set", "timing.rate_hz=250"]
     run = [sys.executable, "-m", "canarm.cli", "run", "paper", "--realtime", "--interface", "udp_multicast",
-           "--channel", GROUP, "--duration", "8", "--out", str(out), "--floor-cycles", "0", "--quiet", "--no-plots",
-           *TOLERANT]
-    # the logger says "Connected to ..." once it listens; the run starts after that
-    script = (f"{shlex.join(logger)} > {shlex.quote(str(tmp_path / 'logger.txt'))} 2>&1 & g=$!; "
+           "--channel", GROUP, "--duration", "10", "--out", str(out), "--floor-cycles", "0", "--quiet", "--no-plots",
+           *TOLERANT, *rate]
+    # the logger says "Connected to ..." once it listens; the run starts after that; Ctrl-C
+    # (SIGINT) ends it, which a background job receives only with job control on (set -m)
+    script = (f"set -m; {shlex.join(logger)} > {shlex.quote(str(tmp_path / 'logger.txt'))} 2>&1 & g=$!; "
               f"for i in $(seq 600); do grep -q Connected {shlex.quote(str(tmp_path / 'logger.txt'))} && break; "
               f"sleep 0.1; done; {shlex.join(run)}; rc=$?; kill -INT $g; wait $g; exit $rc")
-    p = subprocess.run([str(IN_PRIVATE_NET), "bash", "-c", script], capture_output=True, text=True, timeout=300,
+    p = subprocess.run([str(IN_PRIVATE_NET), "bash", "-c", script], capture_output=True, text=True, timeout=180,
                        cwd=ROOT)
     assert p.returncode == 0, (p.stdout, p.stderr, (tmp_path / "logger.txt").read_text())
-    ours = _identify(out / "bus.log", "paper", tmp_path / "ours")
-    theirs = _identify(asc, "paper", tmp_path / "theirs")
+    import can
+
+    cyclic = {0x080, 0x181, 0x182, 0x201, 0x202, 0x281, 0x282}  # SYNC and the PDOs identify reads
+    ours_frames = sum(1 for line in (out / "bus.log").open() if line.startswith("(")
+                      and int(line.split()[2].partition("#")[0], 16) in cyclic)
+    ours = _identify(out / "bus.log", "paper", tmp_path / "ours", *rate)
+    theirs = _identify(asc, "paper", tmp_path / "theirs", *rate)
     assert theirs["capture"]["format"] == "asc"
+    # every SYNC and PDO reached the logger; if not, the host dropped multicast datagrams and no
+    # comparison can hold
+    theirs_frames = sum(1 for m in can.LogReader(str(asc)) if m.arbitration_id in cyclic)
+    assert theirs_frames == ours_frames, f"the logger lost {ours_frames - theirs_frames} frames"
     assert theirs["samples"] == ours["samples"]
     assert theirs["parameters"]["estimate"] == pytest.approx(ours["parameters"]["estimate"], rel=1e-6)
