@@ -261,6 +261,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_identify_parser(sub)
 
+    from .identify.excite import add_parser as add_excite_parser
+
+    add_excite_parser(sub)
+
     p = sub.add_parser("bench", help="speed figures as ratios measured in one run (lockstep speed, floors)")
     _scenario_args(p)
     p.add_argument("--repeats", type=int, default=3, help="runs per figure; the median is reported (default 3)")

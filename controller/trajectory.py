@@ -70,3 +70,22 @@ def paper_trajectory(a: Sequence[float], b: Sequence[float]) -> SumOfSines:
             (Sine(b[1], 4.0, half_pi), Sine(b[1], 6.0, half_pi)),
         ),
     )
+
+
+def fourier_trajectory(offsets_rad: Sequence[float], a: Sequence[Sequence[float]], b: Sequence[Sequence[float]],
+                       base_hz: float) -> SumOfSines:
+    """The finite Fourier series of Swevers, Ganseman, Tukel, De Schutter & Van Brussel (1997),
+    per joint i with the fundamental w_f = 2 pi base_hz::
+
+        q_i(t) = q_i0 + sum_l  a_il / (w_f l) sin(w_f l t) - b_il / (w_f l) cos(w_f l t)
+
+    (``a`` and ``b`` the coefficients of the velocity's series), as a sum of sines: each
+    harmonic is one term of amplitude |(a, -b)| / (w_f l) and phase atan2(-b, a)."""
+    wf = 2.0 * math.pi * base_hz
+    terms = []
+    for aj, bj in zip(a, b):
+        if len(aj) != len(bj):
+            raise ValueError(f"fourier: {len(aj)} sine and {len(bj)} cosine coefficients for one joint")
+        terms.append(tuple(Sine(math.hypot(x, y) / (wf * (l + 1)), wf * (l + 1), math.atan2(-y, x))
+                           for l, (x, y) in enumerate(zip(aj, bj)) if x or y))
+    return SumOfSines(offsets_rad=tuple(float(x) for x in offsets_rad), terms=tuple(terms))

@@ -9,7 +9,7 @@ import numpy as np
 
 from controller.adaptive import Adaptation, AdaptiveComputedTorque, BodyProjection, Gains
 from dynamics.models import MODELS, ArmModel
-from controller.trajectory import Sine, SumOfSines, paper_trajectory
+from controller.trajectory import Sine, SumOfSines, fourier_trajectory, paper_trajectory
 from firmware_sim.drive import DriveConfig, DriveSimulator, initial_state
 from firmware_sim.plant import ArmPlant
 from protocol.od import DriveDefaults
@@ -116,6 +116,8 @@ class RunSetup:
 def trajectory_of(t: Trajectory) -> SumOfSines:
     if t.kind == "paper":
         return paper_trajectory(t.a, t.b)
+    if t.kind == "fourier":
+        return fourier_trajectory(t.offsets_rad, [f.a for f in t.fourier], [f.b for f in t.fourier], t.base_hz)
     return SumOfSines(
         offsets_rad=t.offsets_rad,
         terms=tuple(tuple(Sine(x.amplitude_rad, x.omega_radps, x.phase_rad) for x in joint) for joint in t.sines),

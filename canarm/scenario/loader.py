@@ -411,6 +411,12 @@ def _cross_checks(s: Scenario, data: dict) -> None:
         )
     if s.trajectory.kind == "sines" and not any(s.trajectory.sines):
         raise ScenarioError("trajectory.sines: kind 'sines' needs at least one term")
+    if s.trajectory.kind == "fourier":
+        for j, f in enumerate(s.trajectory.fourier):
+            if len(f.a) != len(f.b):
+                raise _fail(f"trajectory.fourier[{j}]", "as many b as a coefficients", to_plain(f))
+        if not any(x for f in s.trajectory.fourier for x in (*f.a, *f.b)):
+            raise ScenarioError("trajectory.fourier: kind 'fourier' needs a nonzero coefficient")
     from protocol.od import DriveDefaults
 
     from .drives import DrivesError, check

@@ -330,11 +330,20 @@ SineTerms = Annotated[
     Meta(extra={"form": "a list of {amplitude_rad, omega_radps, phase_rad}"})]
 
 
+class FourierJoint(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One joint's Fourier coefficients (``trajectory.fourier``)."""
+
+    a: Annotated[tuple[float, ...], Meta(description="a_l of the velocity's sin(l·ω_f·t), rad/s")] = ()
+    b: Annotated[tuple[float, ...], Meta(description="b_l of the velocity's cos(l·ω_f·t), rad/s")] = ()
+
+
 class Trajectory(_Section):
     """The desired joint trajectory."""
 
-    kind: Annotated[Literal["paper", "sines"], Meta(
-        description="`paper`: eq. 45 with `a`, `b`; `sines`: `offsets_rad` plus `sines`")] = "paper"
+    kind: Annotated[Literal["paper", "sines", "fourier"], Meta(
+        description="`paper`: eq. 45 with `a`, `b`; `sines`: `offsets_rad` plus `sines`; `fourier`: `offsets_rad` "
+                    "plus the finite Fourier series `fourier` of fundamental `base_hz` (Swevers et al. 1997; "
+                    "`canarm excite` writes one)")] = "paper"
     a: Annotated[tuple[float, ...], Meta(
         extra={"per_joint": True}, description="`paper`: a per joint, rad")] = (0.0, 0.0)
     b: Annotated[tuple[float, ...], Meta(
@@ -344,6 +353,13 @@ class Trajectory(_Section):
     sines: Annotated[tuple[SineTerms, ...], Meta(
         extra={"joints": True, "form": "a list of {n} lists of {amplitude_rad, omega_radps, phase_rad}"},
         description="`sines`: per joint, a list of `{amplitude_rad, omega_radps, phase_rad}`")] = ((), ())
+    base_hz: Annotated[float, Meta(
+        gt=0, description="`fourier`: the fundamental frequency f_f (ω_f = 2π f_f; the trajectory's period "
+                          "is 1/f_f), Hz")] = 0.1
+    fourier: Annotated[tuple[Annotated[FourierJoint, Meta(extra={"form": "a mapping with a and b"})], ...], Meta(
+        extra={"joints": True, "form": "a list of {n} mappings {a: [...], b: [...]}"},
+        description="`fourier`: per joint `{a, b}`: q = q0 + Σ_l a_l/(l ω_f) sin(l ω_f t) − b_l/(l ω_f) "
+                    "cos(l ω_f t)")] = (FourierJoint(), FourierJoint())
 
 
 class Fault(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
