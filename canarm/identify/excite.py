@@ -213,7 +213,8 @@ def excite(args: argparse.Namespace) -> int:
                seed=args.seed)
     out = s.to_dict()
     out["name"] = f"{s.name}-fourier"
-    out["trajectory"].update({"kind": "fourier", "offsets_rad": [float(x) for x in d.offsets_rad],
+    out["trajectory"].update({"kind": "fourier", "sines": [[] for _ in d.offsets_rad],
+                              "offsets_rad": [float(x) for x in d.offsets_rad],
                               "base_hz": float(d.base_hz),
                               "fourier": [{"a": [round(float(x), 6) for x in aj], "b": [round(float(x), 6) for x in bj]}
                                           for aj, bj in zip(d.a, d.b)]})
