@@ -168,6 +168,29 @@ def analyze_cpu_us_per_frame(s: scn.Scenario, repeats: int) -> tuple[int, float]
     return n, statistics.median(times) / n * 1e6
 
 
+def identify_cpu_s(s: scn.Scenario, repeats: int) -> float | None:
+    """`canarm identify` of this scenario's lockstep bus.log (no plot): CPU seconds per 60 s
+    simulated, the median of ``repeats``; None when the run is shorter than one period of its
+    trajectory (nothing to identify from)."""
+    from .identify.engine import run_identification
+    from .identify.filters import trajectory_period_s
+    from .run.setup import build
+
+    period = trajectory_period_s(build(s).trajectory)
+    if period is not None and s.timing.duration_s < period[0] * 1.2:
+        return None
+    with tempfile.TemporaryDirectory() as d:
+        r = run_lockstep(s, Path(d))
+        if r.status != "completed":
+            raise RuntimeError(f"benchmark run failed: {r.error}")
+        times = []
+        for _ in range(repeats):
+            t0 = time.process_time()
+            run_identification(str(Path(d) / "bus.log"), s, None)
+            times.append(time.process_time() - t0)
+    return statistics.median(times) / s.timing.duration_s * 60.0
+
+
 def run(args: Any) -> int:
     s = scn.load(args.scenario, args.set or [])
     repeats = args.repeats
@@ -191,6 +214,7 @@ def run(args: Any) -> int:
     n_nodes = sum(len(b.nodes) for b in s.bus.buses) or len(s.bus.nodes)
     floor_us = statistics.median(python_can_floor(20_000, s.bus.tpdo2_every, n_nodes) for _ in range(repeats))
     analyze_frames, analyze_us = analyze_cpu_us_per_frame(s, repeats)
+    identify_s = identify_cpu_s(s, repeats)
     results = {
         "build": build,
         "lockstep": full,
@@ -201,6 +225,7 @@ def run(args: Any) -> int:
         "python_can_floor_us_per_cycle": floor_us,
         "controller_compute_us": compute,
         "analyze_us_per_frame": analyze_us,
+        "identify_cpu_s_per_60s": identify_s,
     }
     sim = f"{full['simulated_s']:g} s"
     target = "; target >= 25x" if paper else "; target >= 3x" if s.name == "ur5-payload" else ""
@@ -222,6 +247,10 @@ def run(args: Any) -> int:
          f"p99 {compute['p99_us']:.1f} us, max {compute['max_us']:.1f} us"),
         ("canarm analyze of the run's bus.log", f"{analyze_us:.2f} us/frame",
          f"{analyze_frames:,} frames, CPU; 1 M frames in {analyze_us:.1f} s (target <= 10 s)"),
+        ("canarm identify of the run's bus.log",
+         f"{identify_s:.2f} s per 60 s" if identify_s is not None else "not measured",
+         "CPU, per 60 s simulated (target <= 5 s)" if identify_s is not None else
+         "the run is shorter than one period of its trajectory"),
     ]
     if getattr(args, "realtime", True):
         from .hil.bench import realtime_figures

@@ -13,7 +13,7 @@ from canarm.cli import main
 
 ROWS = ("lockstep speed, all outputs (canarm run)", "canarm run, whole process", "lockstep speed, no outputs",
         "lockstep cycle", "python-can virtual-bus floor", "controller compute per cycle",
-        "canarm analyze of the run's bus.log")
+        "canarm analyze of the run's bus.log", "canarm identify of the run's bus.log")
 
 
 def test_bench_prints_and_writes_every_acceptance_figure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -41,6 +41,7 @@ def test_bench_prints_and_writes_every_acceptance_figure(tmp_path: Path, capsys:
     assert r["cycle_over_update"] == pytest.approx(full["cycle_us"] / compute["median_us"])
     assert math.isfinite(r["python_can_floor_us_per_cycle"]) and r["python_can_floor_us_per_cycle"] > 0
     assert math.isfinite(r["analyze_us_per_frame"]) and r["analyze_us_per_frame"] > 0
+    assert r["identify_cpu_s_per_60s"] is None  # 0.3 s: shorter than the trajectory's period
 
 
 def test_bench_reports_a_failing_process_run(monkeypatch: pytest.MonkeyPatch) -> None:
