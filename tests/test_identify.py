@@ -366,3 +366,81 @@ def test_a_python_can_logger_capture_of_the_same_run_identifies_the_same_values(
     assert theirs_frames == ours_frames, f"the logger lost {ours_frames - theirs_frames} frames"
     assert theirs["samples"] == ours["samples"]
     assert theirs["parameters"]["estimate"] == pytest.approx(ours["parameters"]["estimate"], rel=1e-6)
+
+
+# ---------------------------------------------------------------- the Fourier excitation
+
+
+def test_fourier_trajectory_is_swevers_series_with_its_derivatives() -> None:
+    from controller.trajectory import fourier_trajectory
+
+    a, b, q0, f = [[0.3, -0.2, 0.1], [0.5]], [[0.1, 0.0, -0.4], [0.2]], [0.1, -0.2], 0.2
+    traj = fourier_trajectory(q0, a, b, f)
+    wf = 2 * math.pi * f
+    for t in (0.0, 0.37, 2.9, 4.99):
+        d = traj(t)
+        for j in range(2):
+            q = q0[j] + sum(x / (wf * (l + 1)) * math.sin(wf * (l + 1) * t) - y / (wf * (l + 1)) * math.cos(wf * (l + 1) * t)
+                            for l, (x, y) in enumerate(zip(a[j], b[j])))
+            qd = sum(x * math.cos(wf * (l + 1) * t) + y * math.sin(wf * (l + 1) * t) for l, (x, y) in enumerate(zip(a[j], b[j])))
+            assert d.position[j] == pytest.approx(q, abs=1e-12) and d.velocity[j] == pytest.approx(qd, abs=1e-12)
+    assert traj(0.0).position == pytest.approx(traj(1 / f).position, abs=1e-12)  # periodic in 1 / base_hz
+    assert trajectory_period_s(traj)[0] == pytest.approx(1 / f)
+
+
+def test_fourier_scenario_keys_are_checked(capsys: pytest.CaptureFixture) -> None:
+    assert main(["validate", "paper", "--set", "trajectory.kind=fourier", "--set",
+                 "trajectory.fourier=[{a: [0.3, 0.2], b: [0.1]}, {a: [0.5], b: [0.2]}]"]) == 2
+    assert "trajectory.fourier[0]: expected as many b as a coefficients" in capsys.readouterr().err
+    assert main(["validate", "paper", "--set", "trajectory.kind=fourier"]) == 2
+    assert "needs a nonzero coefficient" in capsys.readouterr().err
+    s = scn.load("paper-fourier")
+    assert s.trajectory.kind == "fourier" and len(s.trajectory.fourier) == 2 and s.timing.duration_s == 60
+
+
+def test_excite_writes_a_feasible_better_conditioned_scenario(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "exc.yaml"
+    assert main(["excite", "paper", "--out", str(out), "--iterations", "40", "--base-hz", "0.2", "--set",
+                 "drive.max_torque_Nm=60"]) == 0
+    printed = capsys.readouterr().out
+    s = scn.load(str(out))
+    assert s.trajectory.kind == "fourier" and s.timing.duration_s == pytest.approx(15.0)
+    setup = build(s)
+    period = 5.0
+    t = np.linspace(0, period, 2000, endpoint=False)
+    d = [setup.trajectory(x) for x in t]
+    q, qd, qdd = (np.array([getattr(x, k) for x in d]) for k in ("position", "velocity", "acceleration"))
+    assert np.abs(q).max() <= 1.0 + 1e-6 and np.abs(qd).max() <= 3.0 + 1e-6
+    tau = np.array([setup.model.inverse_dynamics(setup.true_parameters, a, b, c) for a, b, c in zip(q, qd, qdd)])
+    assert np.abs(tau).max() <= 0.8 * 60 * 1.01
+    w = adapted_problem(setup.model, None).columns(q, qd, qdd).reshape(-1, 6)
+    old = build(scn.load("paper"))
+    d0 = [old.trajectory(x) for x in np.linspace(0, 2 * math.pi, 2000, endpoint=False)]
+    q0, qd0, qdd0 = (np.array([getattr(x, k) for x in d0]) for k in ("position", "velocity", "acceleration"))
+    w0 = adapted_problem(old.model, None).columns(q0, qd0, qdd0).reshape(-1, 6)
+    assert np.linalg.cond(w) < np.linalg.cond(w0)
+    assert "condition number" in printed
+    assert main(["excite", "paper", "--out", str(out), "--harmonics", "0"]) == 2
+
+
+def test_the_fourier_excitation_identifies_the_paper_arm_within_half_a_percent(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert main(["run", "paper-fourier", "--out", str(out), "--quiet", "--no-plots"]) == 0
+    r = _identify(out / "bus.log", "paper-fourier", tmp_path / "id")
+    p = r["parameters"]
+    errors = [abs(e - t) / t for e, t in zip(p["estimate"], p["true"])]
+    assert max(errors) < 0.005, dict(zip(p["names"], errors))
+
+
+def test_ur5_after_its_payload_step_identifies_the_payload_mass(tmp_path: Path) -> None:
+    pytest.importorskip("pinocchio")
+    out = tmp_path / "run"
+    # the payload comes at t = 10 s of the trajectory; 12 s after it are more than one period (9 s)
+    assert main(["run", "ur5-payload", "--duration", "22", "--set", "output.compare_baseline=false", "--out", str(out),
+                 "--quiet", "--no-plots"]) == 0
+    r = _identify(out / "bus.log", "ur5-payload", tmp_path / "id", "--window", "10.5:")
+    p = dict(zip(r["parameters"]["names"], zip(r["parameters"]["estimate"], r["parameters"]["true"])))
+    est, true = p["payload.m"]
+    assert true == 2.5 and abs(est - true) / true < 0.03
+    assert all(x <= 1.2 for x in r["validation"]["ratio_to_noise"]), r["validation"]
+    assert r["torque"][5]["bus"] == "can2" and r["torque"][5]["node"] == 6
