@@ -94,7 +94,8 @@ def regression(samples: Samples, problem: Problem, window: tuple[float, float] |
             continue
         a = problem.columns(m.q, m.qd, m.qdd)
         y = m.tau - problem.known(m.q, m.qd, m.qdd)
-        parts.append(Regression(m.t_s[at], m.cycle[at], filter_at(a, taps, at), filter_at(y, taps, at)))
+        parts.append(Regression(m.t_s[at], m.cycle[at], filter_at(a, taps, at), filter_at(y, taps, at),
+                                filter_at(m.tau, taps, at)))
     return Regression.join(parts, n, r), dropped
 
 

@@ -59,16 +59,18 @@ def zero_phase(x: np.ndarray, taps: np.ndarray) -> np.ndarray:
 class Regression(NamedTuple):
     """Filtered, decimated equations: time (capture clock, mid-cycle), the grid index of the
     cycle, the regressor ``a`` (samples, joints, parameters) and ``y`` (samples, joints), the
-    measured torque minus the model's known part."""
+    measured torque minus the model's known part, and the measured torque itself."""
 
     t_s: np.ndarray
     cycle: np.ndarray
     a: np.ndarray
     y: np.ndarray
+    tau: np.ndarray  # the measured torque, filtered alike (what the plot shows)
 
     @staticmethod
     def empty(n: int, r: int) -> "Regression":
-        return Regression(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, n, r)), np.zeros((0, n)))
+        return Regression(np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros((0, n, r)), np.zeros((0, n)),
+                          np.zeros((0, n)))
 
     def take(self, sel: np.ndarray) -> "Regression":
         return Regression(*(x[sel] for x in self))
@@ -77,7 +79,7 @@ class Regression(NamedTuple):
     def join(parts: Sequence["Regression"], n: int, r: int) -> "Regression":
         if not parts:
             return Regression.empty(n, r)
-        return Regression(*(np.concatenate([p[i] for p in parts]) for i in range(4)))
+        return Regression(*(np.concatenate([p[i] for p in parts]) for i in range(5)))
 
 
 class MidCycle(NamedTuple):

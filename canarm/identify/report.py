@@ -101,9 +101,10 @@ def _plot(path: Path, r: Result) -> Path:
             if not rows.t_s.size:
                 continue
             o = np.argsort(rows.t_s)
-            ax.plot(rows.t_s[o], y[o, j], color="0.25" if label == "fit" else "tab:green", lw=0.9,
+            known = rows.tau[o, j] - y[o, j]  # the arm's known part: the same in both
+            ax.plot(rows.t_s[o], rows.tau[o, j], color="0.25" if label == "fit" else "tab:green", lw=0.9,
                     label=f"measured ({label})")
-            ax.plot(rows.t_s[o], pred[o, j], color="tab:red", lw=0.7, ls="--",
+            ax.plot(rows.t_s[o], known + pred[o, j], color="tab:red", lw=0.7, ls="--",
                     label="predicted" if label == "fit" else None)
         if r.val_rows.t_s.size and r.validation_on.startswith("the last"):
             ax.axvspan(float(r.val_rows.t_s.min()), float(r.val_rows.t_s.max()), color="tab:green", alpha=0.08)
