@@ -73,6 +73,7 @@ nav:
       - realtime.md
       - The timing report: realtime-timing.md
   - Analyse a real bus: analyze.md
+  - Identify the arm: identify.md
   - URDF arms: urdf.md
   - Safety and faults: safety.md
   - Sweeps and Dask: sweeps.md
