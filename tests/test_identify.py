@@ -256,6 +256,17 @@ def test_the_identified_scenario_rehearses(paper_run: Path, tmp_path: Path) -> N
     assert np.allclose(rep["parameters"]["final"], rep["parameters"]["true"], rtol=0.05)
 
 
+def test_validate_predicts_another_capture_of_the_arm(paper_run: Path, tmp_path: Path) -> None:
+    other = tmp_path / "seed1"
+    assert main(["run", "paper", "--duration", "10", "--set", "seed=1", "--out", str(other), "--quiet",
+                 "--no-plots"]) == 0
+    r = _identify(paper_run / "bus.log", "paper", tmp_path / "v", "--validate", str(other / "bus.log"))
+    v = r["validation"]
+    assert str(other / "bus.log") in v["on"] and v["samples"] > 50
+    # fitted on all of the first run, the other run (other noise) is predicted to its floor
+    assert r["samples"]["fit"] > 500 and all(0.8 < x < 1.2 for x in v["ratio_to_noise"])
+
+
 # ---------------------------------------------------------------- bad input
 
 
