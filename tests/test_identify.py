@@ -348,7 +348,9 @@ def test_a_python_can_logger_capture_of_the_same_run_identifies_the_same_values(
     .asc and canarm's bus.log of the same run to the same values."""
     pytest.importorskip("msgpack")
     asc, out = tmp_path / "capture.asc", tmp_path / "run"
-    logger = [sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", GROUP, "-f", str(asc)]
+    # `timeout -s INT`: should this test fail half-way, the logger still ends (as by Ctrl-C)
+    logger = ["timeout", "-s", "INT", "150", sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", GROUP,
+              "-f", str(asc)]
     # 250 Hz: a Python logger on a busy 2-core host keeps up with 1,250 frames/s (at 1 kHz it lost
     # one frame in eight here, and a capture that lacks frames cannot give the same values)
     rate = ["--set", "timing.rate_hz=250"]
