@@ -257,12 +257,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     add_analyze_parser(sub)
 
+    from .identify.command import add_excite_parser
     from .identify.command import add_parser as add_identify_parser
 
     add_identify_parser(sub)
-
-    from .identify.excite import add_parser as add_excite_parser
-
     add_excite_parser(sub)
 
     p = sub.add_parser("bench", help="speed figures as ratios measured in one run (lockstep speed, floors)")

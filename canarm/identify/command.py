@@ -1,10 +1,11 @@
 """``canarm identify CAPTURE SCENARIO``: the arm's parameters from a capture; identify.json,
-the torque plot, the summary, and (``--write-scenario``) the scenario with them."""
+the torque plot, the summary, and (``--write-scenario``) the scenario with them.  Also the
+parser of ``canarm excite`` (`canarm.identify.excite`).  Only argparse at import: numpy,
+Pinocchio and the readers load when a command runs (``canarm --help`` stays light)."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -12,7 +13,7 @@ from typing import Any
 
 from ..usage import EXIT_OK, EXIT_USAGE, UsageError, out_dir
 
-__all__ = ["add_parser", "identify"]
+__all__ = ["add_parser", "add_excite_parser", "identify"]
 
 
 def add_parser(sub: Any) -> None:
@@ -88,3 +89,30 @@ def identify(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_USAGE
     return EXIT_OK
+
+
+def add_excite_parser(sub: Any) -> None:
+    p = sub.add_parser("excite", help="write SCENARIO with a Fourier excitation (Swevers 1997) optimised for "
+                       "the identification's condition number within the joints' limits")
+    p.add_argument("scenario", help="scenario file, or the name of a packaged one")
+    p.add_argument("--out", metavar="FILE", required=True, help="the scenario file to write")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of SCENARIO (repeatable)")
+    p.add_argument("--harmonics", type=int, default=5, metavar="N", help="harmonics per joint (default 5)")
+    p.add_argument("--base-hz", type=float, default=0.1, metavar="F",
+                   help="the fundamental frequency; the period is 1/F (default 0.1 Hz: 10 s)")
+    p.add_argument("--periods", type=float, default=3.0, metavar="P", help="timing.duration_s in periods (default 3)")
+    p.add_argument("--amplitude-rad", type=float, default=1.0, metavar="A",
+                   help="largest excursion from the offset where no position limit is known (default 1 rad)")
+    p.add_argument("--max-velocity-radps", type=float, default=3.0, metavar="V",
+                   help="joint speed limit where none is known (default 3 rad/s)")
+    p.add_argument("--all", action="store_true", help="optimise for the whole arm's base parameters")
+    p.add_argument("--iterations", type=int, default=400, metavar="K", help="search steps (default 400)")
+    p.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no summary")
+    p.set_defaults(func=_excite)
+
+
+def _excite(args: argparse.Namespace) -> int:
+    from .excite import excite  # numpy and the arm models load here, not with the parser
+
+    return excite(args)

@@ -26,33 +26,12 @@ import numpy as np
 
 from ..usage import EXIT_OK, UsageError
 
-__all__ = ["add_parser", "excite", "Design", "design"]
+__all__ = ["excite", "Design", "design"]
 
 #: the share of each torque limit the excitation may use (the servo needs the rest)
 TORQUE_SHARE = 0.8
 #: points per period the condition number is evaluated on
 POINTS = 256
-
-
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser("excite", help="write SCENARIO with a Fourier excitation (Swevers 1997) optimised for "
-                       "the identification's condition number within the joints' limits")
-    p.add_argument("scenario", help="scenario file, or the name of a packaged one")
-    p.add_argument("--out", metavar="FILE", required=True, help="the scenario file to write")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of SCENARIO (repeatable)")
-    p.add_argument("--harmonics", type=int, default=5, metavar="N", help="harmonics per joint (default 5)")
-    p.add_argument("--base-hz", type=float, default=0.1, metavar="F",
-                   help="the fundamental frequency; the period is 1/F (default 0.1 Hz: 10 s)")
-    p.add_argument("--periods", type=float, default=3.0, metavar="P", help="timing.duration_s in periods (default 3)")
-    p.add_argument("--amplitude-rad", type=float, default=1.0, metavar="A",
-                   help="largest excursion from the offset where no position limit is known (default 1 rad)")
-    p.add_argument("--max-velocity-radps", type=float, default=3.0, metavar="V",
-                   help="joint speed limit where none is known (default 3 rad/s)")
-    p.add_argument("--all", action="store_true", help="optimise for the whole arm's base parameters")
-    p.add_argument("--iterations", type=int, default=400, metavar="K", help="search steps (default 400)")
-    p.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
-    p.add_argument("--quiet", "-q", action="store_true", help="no summary")
-    p.set_defaults(func=excite)
 
 
 @dataclass
