@@ -214,6 +214,19 @@ def test_cutoff_and_period_come_from_the_trajectory() -> None:
     assert trajectory_period_s(traj)[0] == pytest.approx(2 * math.pi)
 
 
+def test_a_late_tpdo_still_answers_its_own_sync() -> None:
+    from canarm.identify.samples import _last_per_cycle
+
+    st = np.array([0.0, 1.0, 2.0, 3.0])
+    slot = np.arange(4)
+    t = np.array([0.1, 2.05, 2.1, 3.1])  # the answer to SYNC 1 came after SYNC 2
+    v = np.array([10.0, 11.0, 12.0, 13.0])
+    assert _last_per_cycle(st, t, v, slot, 4, answers=True).tolist() == [10.0, 11.0, 12.0, 13.0]
+    # sparse or event-driven values are taken by their time: cycle 1 has none, cycle 2 the last
+    by_time = _last_per_cycle(st, t, v, slot, 4)
+    assert math.isnan(by_time[1]) and by_time[2] == 12.0
+
+
 # ---------------------------------------------------------------- the paper run
 
 
@@ -351,9 +364,10 @@ def test_a_python_can_logger_capture_of_the_same_run_identifies_the_same_values(
     # `timeout -s INT`: should this test fail half-way, the logger still ends (as by Ctrl-C)
     logger = ["timeout", "-s", "INT", "150", sys.executable, "-m", "can.logger", "-i", "udp_multicast", "-c", GROUP,
               "-f", str(asc)]
-    # 250 Hz: a Python logger on a busy 2-core host keeps up with 1,250 frames/s (at 1 kHz it lost
-    # one frame in eight here, and a capture that lacks frames cannot give the same values)
-    rate = ["--set", "timing.rate_hz=250"]
+    # 100 Hz: a Python logger on a busy 2-core host keeps up with 500 frames/s (at 1 kHz it lost one
+    # frame in eight here), and a frame late by a whole period, which two captures may order either
+    # side of a SYNC, is rare (at 250 Hz, one of five runs here failed this comparison under load)
+    rate = ["--set", "timing.rate_hz=100"]
     run = [sys.executable, "-m", "canarm.cli", "run", "paper", "--realtime", "--interface", "udp_multicast",
            "--channel", GROUP, "--duration", "10", "--out", str(out), "--floor-cycles", "0", "--quiet", "--no-plots",
            *TOLERANT, *rate]

@@ -129,6 +129,11 @@ class _Series:
         self.v.append(v.astype(np.int64))
         self.pdos.add((pdo, transmission))
 
+    @property
+    def every_sync(self) -> bool:
+        """Sent by TPDOs of transmission type 1 only: one answer to every SYNC."""
+        return bool(self.pdos) and all(tr == 1 for _p, tr in self.pdos)
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         if not self.t:
             return np.zeros(0), np.zeros(0, dtype=np.int64)
@@ -212,17 +217,28 @@ class _Collector:
                     self.series.setdefault((bus, p.node, name), _Series()).add(c.t[sel], vals, p.name, p.transmission)
 
 
-def _last_per_cycle(st: np.ndarray, t: np.ndarray, v: np.ndarray, slot: np.ndarray, size: int) -> np.ndarray:
+def _last_per_cycle(st: np.ndarray, t: np.ndarray, v: np.ndarray, slot: np.ndarray, size: int,
+                    answers: bool = False) -> np.ndarray:
     """Per grid slot, the last value that came in the cycle (NaN where none): ``st`` the bus's
-    SYNC times, ``slot`` each SYNC's grid slot."""
+    SYNC times, ``slot`` each SYNC's grid slot.  ``answers``: the values are a TPDO's sent at
+    every SYNC, each the drive's answer to one; one that came late, after the next SYNC, still answers its own:
+    where a cycle holds two of them and the cycle before none, the first is the earlier
+    cycle's.  (Two captures of one run can order a late frame either side of that SYNC: the
+    master stamps its SYNC when it sends it, a logger when it receives it.)"""
     out = np.full(size, np.nan)
     if not t.size or not st.size:
         return out
+    order = np.argsort(t, kind="stable")
+    t, v = t[order], v[order]
     ci = np.searchsorted(st, t, side="right") - 1
     keep = ci >= 0
     ci, v = ci[keep], v[keep]
     if not ci.size:
         return out
+    if answers and ci.size > 1:
+        prev = np.concatenate([[-2], ci[:-1]])
+        late_pair = np.concatenate([ci[:-1] == ci[1:], [False]]) & (prev < ci - 1) & (ci > 0)
+        ci = np.where(late_pair, ci - 1, ci)
     rev = ci[::-1]
     u, idx = np.unique(rev, return_index=True)
     out[slot[u]] = v[::-1][idx]
@@ -365,13 +381,14 @@ def read_samples(capture_path: str, scenario: Any, eds: Any, joints: list[tuple[
         pt, pv = pos.arrays()
         order = np.argsort(pt, kind="stable")
         counts = _unwrap32(pv[order])
-        q[:, j] = _last_per_cycle(st, pt[order], counts * scaling.rad_per_count - scaling.zero_rad, slot, size)
+        q[:, j] = _last_per_cycle(st, pt[order], counts * scaling.rad_per_count - scaling.zero_rad, slot, size,
+                                  pos.every_sync)
         vt, vv = vel.arrays()
-        qd[:, j] = _last_per_cycle(st, vt, vv * scaling.radps_per_raw, slot, size)
+        qd[:, j] = _last_per_cycle(st, vt, vv * scaling.radps_per_raw, slot, size, vel.every_sync)
         step = scaling.torque_step_Nm
         actual = series(TORQUE_ACTUAL)
         at, av = actual.arrays()
-        tau_actual = _last_per_cycle(st, at, av * step, slot, size)
+        tau_actual = _last_per_cycle(st, at, av * step, slot, size, actual.every_sync)
         n_pos = int(np.isfinite(q[:, j]).sum())
         # "at the rate": a TPDO with transmission type 1 (every SYNC), and it came that often
         at_rate = bool(actual.t) and any(tr == 1 for _p, tr in actual.pdos) \
@@ -418,7 +435,7 @@ def read_samples(capture_path: str, scenario: Any, eds: Any, joints: list[tuple[
         sw = series(STATUSWORD)
         if sw.t:
             s_t, s_v = sw.arrays()
-            held = _ffill(_last_per_cycle(st, s_t, s_v.astype(np.float64), slot, size))
+            held = _ffill(_last_per_cycle(st, s_t, s_v.astype(np.float64), slot, size, sw.every_sync))
             ok = np.isfinite(held)
             en = np.zeros(size, dtype=bool)
             en[ok] = (held[ok].astype(np.int64) & 0x6F) == 0x27
