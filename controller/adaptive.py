@@ -17,6 +17,21 @@ estimated by backward differencing the measured velocity, optionally low-passed.
 
 Numerics are plain functions; `AdaptiveComputedTorque` only holds the explicit state between
 cycles and does no I/O (the ros2_control split: ``update(t, period, state) -> command``).
+
+Saturation.  The error equation (11) assumes the computed torque is the torque applied; a drive's
+torque limit breaks that.  With the applied torque tau_a = tau_c - D (D: what the clamp and the
+wire's quantisation took off) it reads  E'' + Kv E' + Kp E = M^-1 (W Phi + D).  ``saturation``:
+
+- ``through`` adapts as if D were 0 (the paper's law as written);
+- ``freeze`` skips the updates that measure a clamped period: a command acts one period after
+  the cycle that computed it (a SYNC-driven drive latches it at the next SYNC), so the update of
+  cycle k, whose acceleration is differenced over [t(k-1), t(k)], measures the command of cycle
+  k - 2; it and the update after it are skipped;
+- ``correct`` restores the error equation: E1 minus the response of the error filter
+  (s + alpha) / (s^2 + kv s + kp), per joint, to M^-1 D, that input held over the period in
+  which the command acted (an exact zero-order-hold discretisation, `error_filter`).
+
+The runner tells the law what it sent (`applied`) when the policy uses it (``uses_applied``).
 """
 
 from __future__ import annotations
@@ -190,6 +205,24 @@ def reset(p: Sequence[float], low: Sequence[float], high: Sequence[float], delta
     return out, n
 
 
+def error_filter(kp: float, kv: float, period_s: float) -> tuple[tuple[tuple[float, float], tuple[float, float]],
+                                                                    tuple[float, float]]:
+    """The error dynamics z'' + kv z' + kp z = u of one joint, discretised exactly for an input
+    held over each period (zero-order hold): ``x(k+1) = Ad x(k) + Bd u(k)``, x = (z, z').  The
+    exponential of the augmented matrix [[A, B], [0, 0]] T by scaling and squaring of its Taylor
+    series (3x3: no SciPy needed)."""
+    m = np.array([[0.0, 1.0, 0.0], [-kp, -kv, 1.0], [0.0, 0.0, 0.0]]) * period_s
+    squarings = max(0, int(math.ceil(math.log2(max(np.abs(m).sum(axis=1).max(), 1e-300)))) + 1)
+    m = m / 2.0**squarings
+    e = term = np.eye(3)
+    for i in range(1, 20):
+        term = term @ m / i
+        e = e + term
+    for _ in range(squarings):
+        e = e @ e
+    return ((float(e[0, 0]), float(e[0, 1])), (float(e[1, 0]), float(e[1, 1]))), (float(e[0, 2]), float(e[1, 2]))
+
+
 def consistency_reset(p: np.ndarray, bodies: Sequence[BodyProjection], eps: float, length_m: float) -> int:
     """The generalised reset's second step: every adapted body whose parameters left the
     physically consistent set is projected back onto it, in place (the nearest consistent
@@ -237,6 +270,7 @@ class AdaptiveComputedTorque:
     initial: tuple[float, ...]
     period_s: float
     accel_cutoff_hz: float | None = None
+    saturation: str = "through"  # through | freeze | correct (see the module's docstring)
 
     estimates: Vector = field(init=False, default=())
     resets: int = field(init=False, default=0)
@@ -246,6 +280,8 @@ class AdaptiveComputedTorque:
     _accel: Vector = field(init=False, default=())
     _lp_gain: float = field(init=False, default=1.0)
     _gap: int = field(init=False, default=0)  # stale samples since the last fresh one
+    frozen_updates: int = field(init=False, default=0)  # updates skipped by saturation = freeze
+    _clamp_history: int = field(init=False, default=0)  # bit i: the command of cycle k - 1 - i was clamped
 
     def __post_init__(self) -> None:
         self.gains.check_spr()
@@ -262,6 +298,16 @@ class AdaptiveComputedTorque:
                 raise ConfigurationError(f"acceleration filter cutoff must be > 0 Hz, got {self.accel_cutoff_hz}")
             # Exact discretization of a first-order low-pass at the nominal period.
             self._lp_gain = 1.0 - math.exp(-2.0 * math.pi * self.accel_cutoff_hz * self.period_s)
+        if self.saturation not in ("through", "freeze", "correct"):
+            raise ConfigurationError(f"saturation policy must be through, freeze or correct, got {self.saturation!r}")
+        self.uses_applied = self.saturation != "through"
+        self._filters = [error_filter(kp, kv, self.period_s) for kp, kv in zip(self.gains.kp, self.gains.kv)]
+        self._z = [0.0] * n  # the error filter's state, per joint (correct)
+        self._zd = [0.0] * n
+        self._u_next = [0.0] * n  # M^-1 D of the command that acts next period, and of the one after
+        self._u_later = [0.0] * n
+        self._q_last: Sequence[float] = (0.0,) * n
+        self.correction = [0.0] * n  # the filter's output this cycle, subtracted from E1
         self.estimates = tuple(float(x) for x in self.initial)
         self._accel = (0.0,) * n
         # n joints through numpy (a model with the sparse M^-1 solve): the arrays of the law
@@ -298,6 +344,41 @@ class AdaptiveComputedTorque:
         """Periods that passed without a cycle (a real-time loop skipped its deadlines): the
         next velocity sample is differenced over them, and does not move the estimates."""
         self._gap += periods
+        if self.saturation == "correct":
+            for _ in range(periods):
+                self._step_filter()
+
+    # ------------------------------------------------------------------ saturation policies
+    def applied(self, computed: Sequence[float], sent: Sequence[float], clamped: Sequence[int]) -> None:
+        """What the master sent for this cycle's command: ``sent`` (clamped and quantised) for
+        ``computed``, and per joint whether a limit clamped it."""
+        self._clamp_history = ((self._clamp_history << 1) | (1 if any(clamped) else 0)) & 0xF
+        if self.saturation == "correct":
+            d = [c - a for c, a in zip(computed, sent)]
+            # M^ of the control law that computed the command: this cycle's estimates and position
+            if self._arrays:
+                self._u_next = self.model.solve_mass_matrix(self.estimates, self._q_last, d)
+            else:
+                self._u_next = solve_spd(self.model.mass_matrix(self.estimates, self._q_last), d)
+
+    def _step_filter(self) -> None:
+        """One period of the error filter: the input is M^-1 D of the command that acted over it
+        (computed two cycles ago: it was latched at the last SYNC but one)."""
+        u, self._u_later, self._u_next = self._u_later, self._u_next, [0.0] * len(self._z)
+        z, zd, out = self._z, self._zd, self.correction
+        for j, (((a00, a01), (a10, a11)), (b0, b1)) in enumerate(self._filters):
+            zj, zdj = z[j], zd[j]
+            z[j] = a00 * zj + a01 * zdj + b0 * u[j]
+            zd[j] = a10 * zj + a11 * zdj + b1 * u[j]
+            out[j] = zd[j] + self.gains.alpha[j] * z[j]
+
+    def _frozen(self) -> bool:
+        """``freeze``: this update measures the period of a clamped command (cycle k - 2), or
+        is the one after it (k - 3)."""
+        if self._clamp_history & 0b110:
+            self.frozen_updates += 1
+            return True
+        return False
 
     def update(self, t_s: float, period_s: float, state: JointState, *, adapt: bool = True,
                fresh: bool = True) -> CycleOutput:
@@ -319,8 +400,17 @@ class AdaptiveComputedTorque:
         p = self.estimates
         n_reset = 0
         ad = self.adaptation
+        policy = self.saturation
+        if policy != "through":
+            self._q_last = q
+            if policy == "correct":
+                self._step_filter()
+            elif adapt and self._frozen():
+                adapt = False
         if ad.enabled and adapt:
             e1 = [edj + a * ej for edj, a, ej in zip(ed, self.gains.alpha, e)]
+            if policy == "correct":
+                e1 = [x - c for x, c in zip(e1, self.correction)]
             w = self.model.regressor(q, qd, qdd)
             m_hat = self.model.mass_matrix(p, q)
             dp = update_law(w, m_hat, e1, ad.gamma, self.period_s)
@@ -374,9 +464,19 @@ class AdaptiveComputedTorque:
         n_reset = 0
         ad = self.adaptation
         model = self.model
+        policy = self.saturation
+        if policy != "through":
+            self._q_last = q
+            if policy == "correct":
+                self._step_filter()
+            elif adapt and self._frozen():
+                adapt = False
         if ad.enabled and adapt:
             w = model.regressor(q, qd, qdd)
-            y = model.solve_mass_matrix(p, q, ed + self._alpha * e)  # (27); raises unless M^ > 0
+            e1 = ed + self._alpha * e
+            if policy == "correct":
+                e1 = e1 - np.asarray(self.correction)
+            y = model.solve_mass_matrix(p, q, e1)  # (27); raises unless M^ > 0
             p = p + self._dt_gamma * (w.T @ y)
             p, n_reset, moved = self._reset(p)
             if ad.bodies:
@@ -404,6 +504,7 @@ __all__ = [
     "NotPositiveDefiniteError",
     "computed_torque",
     "consistency_reset",
+    "error_filter",
     "reset",
     "servo_errors",
     "update_law",

@@ -138,6 +138,39 @@ class MasterGroup:
         return self._cat("max_torques_Nm")
 
     @property
+    def own_max_torques_Nm(self) -> list[float]:
+        return self._cat("own_max_torques_Nm")
+
+    @property
+    def limit_source(self) -> list[int]:
+        return self._cat("limit_source")
+
+    @property
+    def clamped(self) -> list[int]:
+        """This cycle's clamp codes, joint by joint (a list built per call: the loop asks once a cycle)."""
+        return self._cat("clamped")
+
+    @property
+    def peak_clamped_Nm(self) -> list[float]:
+        return self._cat("peak_clamped_Nm")
+
+    @property
+    def peak_clamped_s(self) -> list:
+        return self._cat("peak_clamped_s")
+
+    @property
+    def statuswords(self) -> list[int]:
+        return self._cat("statuswords")
+
+    @property
+    def limit_active(self) -> list[int]:
+        return self._cat("limit_active")
+
+    @property
+    def limit_active_first_s(self) -> list:
+        return self._cat("limit_active_first_s")
+
+    @property
     def master_node(self) -> int:
         return self.masters[0].master_node
 

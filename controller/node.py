@@ -21,7 +21,7 @@ from typing import Sequence
 
 import can
 
-from protocol.cia402 import MODE_CST, ControlCommand, PowerState, state_from_statusword
+from protocol.cia402 import MODE_CST, SW_INTERNAL_LIMIT_ACTIVE, ControlCommand, PowerState, state_from_statusword
 from protocol.emcy import Emcy, decode_emcy
 from protocol.errors import FrameLengthError, ProtocolError
 from protocol.frames import Function, cob_id
@@ -54,6 +54,10 @@ def _no_counter(counter: int) -> bytes:
 
 _NMT_OPERATIONAL = NmtState.OPERATIONAL
 _NOT_OPERATIONAL = (NmtState.PRE_OPERATIONAL, NmtState.STOPPED)  # a boot-up has its own path
+
+#: Which limit clamped a joint's torque (`CanMaster.clamped`, trace.csv ``sat<j>``).
+CLAMP_NONE, CLAMP_MASTER, CLAMP_DRIVE = 0, 1, 2
+CLAMP_NAMES = {CLAMP_MASTER: "master", CLAMP_DRIVE: "drive 0x6072"}
 
 
 class CanMaster:
@@ -109,7 +113,21 @@ class CanMaster:
         self._joint_of_emcy = {cob_id(Function.SYNC, node): j for j, node in enumerate(self.nodes)}
         self._joint_of_sdo = {SDO_TX_BASE + node: j for j, node in enumerate(self.nodes)}
         self.scalings = [scaling] * n
+        # The torque limit in force per joint: the master's own (the scenario's) until
+        # commissioning reads the drive's 0x6072, then the smaller of the two.  ``limit_source``
+        # says which one it is (CLAMP_MASTER / CLAMP_DRIVE); ``clamped`` is this cycle's write,
+        # per joint: 0, or the limit that clamped it.  Statusword bit 11 (internal limit
+        # active) is counted per joint where a TPDO carries the statusword.
+        self.own_max_torques_Nm = [max_torque_Nm] * n
         self.max_torques_Nm = [max_torque_Nm] * n
+        self.limit_source = [CLAMP_MASTER] * n
+        self.clamped = [CLAMP_NONE] * n
+        self._clamped_any = False
+        self.peak_clamped_Nm = [0.0] * n  # the largest |demanded torque| of a clamped cycle
+        self.peak_clamped_s: list[float | None] = [None] * n
+        self.statuswords = [0] * n  # statuswords received
+        self.limit_active = [0] * n  # of which with bit 11 set
+        self.limit_active_first_s: list[float | None] = [None] * n
         self._tpdo_in: dict[int, tuple] = {}
         self._rpdo_out: list[tuple] = [()] * n
         for j, node in enumerate(self.nodes):
@@ -135,7 +153,12 @@ class CanMaster:
                compile_pdo(plan.od, [map_entry(*e) for e in c.mapping], receive=False)) for c in plan.tpdo]
         self._set_layout(j, rp, tp)
         self.scalings[j] = found.scaling
-        self.max_torques_Nm[j] = found.max_torque_Nm
+        own = self.own_max_torques_Nm[j]
+        drive = found.max_torque_Nm if found.max_torque_permille is not None else None
+        if drive is not None and drive < own:
+            self.max_torques_Nm[j], self.limit_source[j] = drive, CLAMP_DRIVE
+        else:
+            self.max_torques_Nm[j], self.limit_source[j] = own, CLAMP_MASTER
         self._rescale()
 
     def _set_layout(self, j: int, rpdos: list[tuple[int, int, PdoCodec]], tpdos: list[tuple[int, int, PdoCodec]]) -> None:
@@ -217,14 +240,29 @@ class CanMaster:
         self._sync_payload = encode_sync if on else _no_counter
 
     def clamp_torque(self, torque_Nm: float, j: int = 0) -> int:
-        """Saturate at drive ``j``'s maximum torque and quantize to the wire's per mille."""
+        """Saturate at joint ``j``'s limit in force and quantize to the wire's per mille; a
+        clamped torque sets ``clamped[j]`` to the limit that clamped it."""
         t = self.max_torques_Nm[j]
         if torque_Nm != torque_Nm:  # NaN: never put it on the wire
             torque_Nm = 0.0
-        return self._to_permille[j](t if torque_Nm > t else -t if torque_Nm < -t else torque_Nm)
+        if torque_Nm > t or torque_Nm < -t:
+            self._clamp(j, torque_Nm)
+            torque_Nm = t if torque_Nm > t else -t
+        return self._to_permille[j](torque_Nm)
+
+    def _clamp(self, j: int, torque_Nm: float) -> None:
+        """A clamped cycle of joint ``j`` (rare: off the common path of `clamp_torque`)."""
+        self.clamped[j] = self.limit_source[j]
+        self._clamped_any = True
+        if abs(torque_Nm) > self.peak_clamped_Nm[j]:
+            self.peak_clamped_Nm[j] = abs(torque_Nm)
+            self.peak_clamped_s[j] = self.now_s
 
     def write(self, torques_Nm: Sequence[float], controlwords: Sequence[int], timestamp: float) -> list[int]:
         """The command RPDO(s) of every joint; returns the raw per-mille torques actually sent."""
+        if self._clamped_any:  # the last write clamped: this one starts clean
+            self.clamped = [CLAMP_NONE] * len(self.nodes)
+            self._clamped_any = False
         raws = [self.clamp_torque(t, j) for j, t in enumerate(torques_Nm)]
         send = self._send
         for layout, cw, raw in zip(self._rpdo_out, controlwords, raws):
@@ -283,7 +321,11 @@ class CanMaster:
                 if vel_i is not None:
                     self.velocity_raw[j] = values[vel_i]
                 if sw_i is not None:
-                    self.states[j] = state_from_statusword(values[sw_i])
+                    sw = values[sw_i]
+                    self.states[j] = state_from_statusword(sw)
+                    self.statuswords[j] += 1
+                    if sw & SW_INTERNAL_LIMIT_ACTIVE:
+                        self._limit_active(j)
                 if tq_i is not None:
                     self.torque_actual_raw[j] = values[tq_i]
                 if err_i is not None:
@@ -346,6 +388,11 @@ class CanMaster:
             if self.channel_name is not None:
                 msg.channel = self.channel_name
             self.listener.on_message_received(msg)
+
+    def _limit_active(self, j: int) -> None:
+        self.limit_active[j] += 1
+        if self.limit_active_first_s[j] is None:
+            self.limit_active_first_s[j] = self.now_s
 
     @property
     def tx(self) -> Counter:

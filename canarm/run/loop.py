@@ -20,7 +20,7 @@ from typing import TextIO
 import can
 
 from controller.buses import MasterGroup
-from controller.node import CanMaster
+from controller.node import CLAMP_NAMES, CanMaster
 from protocol import sdo as _sdo
 from protocol.cia402 import ControlCommand
 from protocol.nmt import NmtCommand, NmtState
@@ -93,6 +93,10 @@ class ControllerLoop:
         names = channel_name if isinstance(channel_name, list) else [channel_name] * len(buses)
         masters = [CanMaster(b, nodes, setup.scaling, s.drive.max_torque_Nm, channel_name=name)
                    for b, nodes, name in zip(buses, setup.bus_nodes, names)]
+        for m0 in masters:  # a URDF arm's effort limits are the master's own limits too
+            for j0, node in enumerate(m0.nodes):
+                lim = setup.master_limits_Nm[setup.joint_of_node(node)]
+                m0.own_max_torques_Nm[j0] = m0.max_torques_Nm[j0] = lim
         self.master = m = masters[0] if len(masters) == 1 else MasterGroup(masters)
         channel_name = names[0]
         self.result = RunResult(setup=setup, adaptive=self.ctl.adaptation.enabled)
@@ -103,6 +107,9 @@ class ControllerLoop:
         self.log: can.Listener | None = None
         n = setup.model.n_joints
         self._zeros = [0.0] * n
+        self._no_clamp = [0] * n
+        # the torque actually sent goes back to the law when its saturation policy uses it
+        self._applied = self.ctl.applied if self.ctl.uses_applied else None
         self._enable_words = [ControlCommand.ENABLE_OPERATION] * n
         m.master_node = s.master.node_id
         m.heartbeat_period_s = s.master.heartbeat_ms / 1e3
@@ -318,10 +325,14 @@ class ControllerLoop:
             raws = m.write(out.effort, self._enable_words, t_bus)
             sent = m.torques_Nm(raws)
             self._last_torque = sent
+            clamped = m.clamped
+            if self._applied is not None:
+                self._applied(out.effort, sent, clamped)
         else:
             sent = self._zeros
+            clamped = self._no_clamp
         true = self._true_parameters(t_s) if self._next_event < len(self._events) else self._true_now
-        self.records.append(k, t_s, out.estimates, out.error, state.position, sent, true)
+        self.records.append(k, t_s, out.estimates, out.error, state.position, sent, true, clamped)
         self.result.cycles_done += 1
         if k % 500 == 0:
             self.progress.update(t_s)
@@ -365,6 +376,7 @@ class ControllerLoop:
             self.log.stop()
         self.records.into(r, self.setup.model.n_joints, len(self.setup.names))
         r.resets = self.ctl.resets
+        r.frozen_updates = self.ctl.frozen_updates
         r.projections, r.inconsistent_cycles = self.ctl.projections, self.ctl.inconsistent_cycles
         r.drives_found = {node: d.as_dict() for node, d in zip(self.master.nodes, self.bringup.found)}
         r.bus_frames = self.master.frame_counts()
@@ -379,4 +391,11 @@ class ControllerLoop:
                         "seconds": m.frame_counts().get("SYNC", 0) * self.period_s + quiet_s}
                        for m in masters]
         r.rx_errors = {"controller": dict(self.master.rx_errors)}
+        m = self.master
+        r.limits = [{"node": node, "limit_Nm": lim, "source": CLAMP_NAMES[src], "master_limit_Nm": own,
+                     "peak_clamped_Nm": peak if t is not None else None, "peak_clamped_t_s": t,
+                     "statuswords": sw, "statusword_bit11": b11, "statusword_bit11_first_s": b11_s}
+                    for node, lim, src, own, peak, t, sw, b11, b11_s in zip(
+                        m.nodes, m.max_torques_Nm, m.limit_source, m.own_max_torques_Nm, m.peak_clamped_Nm,
+                        m.peak_clamped_s, m.statuswords, m.limit_active, m.limit_active_first_s)]
         return r

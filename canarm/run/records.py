@@ -33,6 +33,8 @@ class RunResult:
     error_rad: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (cycles, n)
     position_rad: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # measured (encoder)
     torque_Nm: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # sent in RPDO1
+    #: per cycle and joint: 0, or which limit clamped the torque (controller.node CLAMP_*)
+    clamped: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=np.int8))
     true_parameters: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))  # (cycles, r)
     cycles_done: int = 0
     bringup_cycles: int = 0
@@ -58,17 +60,21 @@ class RunResult:
     inconsistent_cycles: int = 0  # cycles that ended with an adapted body inconsistent (must be 0)
     #: several buses: per bus {channel, nodes, frames, frame_lengths, seconds}
     buses: list[dict] = field(default_factory=list)
+    #: per joint, what the master knew of its torque limit at the end (report `saturation`)
+    limits: list[dict] = field(default_factory=list)
+    frozen_updates: int = 0  # updates skipped by controller.saturation = freeze
 
 
 class TraceWriter:
     """``trace.csv``, streamed: estimates and position errors, then measured positions, the
-    torques sent, and the true parameters; every ``every``-th cycle. Shortest-repr floats, so a
-    value read back is the value computed, bit for bit."""
+    torques sent, the true parameters, and per joint the limit that clamped its torque (``sat<j>``:
+    0 none, 1 the master's own, 2 the drive's 0x6072); every ``every``-th cycle. Shortest-repr
+    floats, so a value read back is the value computed, bit for bit."""
 
     def __init__(self, path: Path, names: tuple[str, ...], n_joints: int, every: int) -> None:
         j = range(1, n_joints + 1)
         header = ["t_s", *names, *(f"e{i}" for i in j), *(f"q{i}" for i in j), *(f"tau{i}" for i in j),
-                  *(f"true_{p}" for p in names)]
+                  *(f"true_{p}" for p in names), *(f"sat{i}" for i in j)]
         self.file: TextIO = open(path, "w", newline="")
         self.file.write(",".join(header) + "\n")
         self.every = every
@@ -89,7 +95,7 @@ def trace_every(timing: Timing, output: Output) -> int:
 
 class Records:
     """One row per trajectory cycle, ``(t, estimates, errors, positions, torques, true
-    parameters)`` appended to one flat C array (one ``extend`` a cycle: several times cheaper
+    parameters, clamp codes)`` appended to one flat C array (one ``extend`` a cycle: several times cheaper
     than a numpy row write, and than one array per quantity); `into` cuts it into the result's
     (cycles, width) arrays at the end.  The trace gets the same row every ``every``-th cycle."""
 
@@ -99,8 +105,9 @@ class Records:
         self.rows = 0
 
     def append(self, k: int, t_s: float, estimates: Sequence[float], error: Sequence[float],
-               position: Sequence[float], torque: Sequence[float], true: Sequence[float]) -> None:
-        row = (t_s, *estimates, *error, *position, *torque, *true)
+               position: Sequence[float], torque: Sequence[float], true: Sequence[float],
+               clamped: Sequence[int]) -> None:
+        row = (t_s, *estimates, *error, *position, *torque, *true, *clamped)
         self.flat.extend(row)
         self.rows += 1
         trace = self.trace
@@ -113,8 +120,10 @@ class Records:
 
     def into(self, r: RunResult, n_joints: int, n_parameters: int) -> None:
         k, n, p = self.rows, n_joints, n_parameters
-        table = np.frombuffer(self.flat, dtype=float)[: k * (1 + 2 * p + 3 * n)].reshape(k, 1 + 2 * p + 3 * n)
-        cols = np.cumsum([0, 1, p, n, n, n, p])
-        _, est, err, pos, tau, true = (table[:, a:b].copy() for a, b in zip(cols[:-1], cols[1:]))
+        width = 1 + 2 * p + 4 * n
+        table = np.frombuffer(self.flat, dtype=float)[: k * width].reshape(k, width)
+        cols = np.cumsum([0, 1, p, n, n, n, p, n])
+        _, est, err, pos, tau, true, clamped = (table[:, a:b].copy() for a, b in zip(cols[:-1], cols[1:]))
         r.t_s = table[:, 0].copy()
         r.estimates, r.error_rad, r.position_rad, r.torque_Nm, r.true_parameters = est, err, pos, tau, true
+        r.clamped = clamped.astype(np.int8)

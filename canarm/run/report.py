@@ -19,6 +19,8 @@ from protocol.busload import bus_load_percent
 
 from ..scenario.schema import to_plain
 from .records import RunResult
+from .saturation import saturation_section
+from .saturation import summary_lines as saturation_lines
 
 #: Report fields that measure the machine, not the run (excluded from determinism checks).
 MACHINE_FIELDS = ("timing.wall_s", "timing.speed_factor")
@@ -123,6 +125,8 @@ def build_report(result: RunResult, baseline: RunResult | None = None) -> dict[s
                 "bodies_consistent_every_cycle": result.inconsistent_cycles == 0} if setup.bodies else {}),
         },
         "bus": bus_section(result),
+        # how often the drives' torque limits clamped the torque, and the rehearsal verdict
+        "saturation": saturation_section(result),
         "timing": {
             "mode": "lockstep",
             "rate_hz": s.timing.rate_hz,
@@ -191,6 +195,7 @@ def summary_table(report: dict[str, Any]) -> str:
         lines.append(f"adapted bodies ({', '.join(ad['bodies'])}) physically consistent at every cycle: "
                      f"{'yes' if ad['bodies_consistent_every_cycle'] else 'NO'} ({ad['consistency_projections']} projections)"
                      f";  M^ positive definite at every cycle: {'yes' if ad['mass_matrix_positive_definite'] else 'NO'}")
+    lines += saturation_lines(report.get("saturation", {}))
     b = report["bus"]
     for x in b.get("buses") or [dict(b, channel="")]:
         name = f"bus {x['channel']}" if x["channel"] else "bus"

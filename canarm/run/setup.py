@@ -70,17 +70,29 @@ class RunSetup:
             initial=self.initial_estimates,
             period_s=self.period_s,
             accel_cutoff_hz=c.accel_cutoff_hz,
+            saturation=c.saturation,
         )
 
     @property
     def max_torque_Nm(self) -> tuple[float, ...] | None:
-        """Per-joint torque saturation of the drives: a URDF arm's effort limits (capped by
-        drive.max_torque_Nm, the wire's range), else None (drive.max_torque_Nm on every joint)."""
+        """Per-joint torque saturation of the drives: a URDF arm's effort limits times
+        arm.effort_limit_scale (capped by drive.max_torque_Nm, the wire's range), else None
+        (drive.max_torque_Nm on every joint)."""
         limits = getattr(self.plant_model, "effort_limits_Nm", None)
         if limits is None:
             return None
         cap = self.scenario.drive.max_torque_Nm
-        return tuple(min(x, cap) if math.isfinite(x) and x > 0 else cap for x in limits)
+        k = self.scenario.arm.effort_limit_scale
+        return tuple(min(x * k, cap) if math.isfinite(x) and x > 0 else cap for x in limits)
+
+    @property
+    def master_limits_Nm(self) -> tuple[float, ...]:
+        """The master's own torque limit per joint (joint order: bus by bus), before
+        commissioning reads each drive's 0x6072: `max_torque_Nm`, else drive.max_torque_Nm."""
+        return self.max_torque_Nm or (self.scenario.drive.max_torque_Nm,) * self.model.n_joints
+
+    def joint_of_node(self, node: int) -> int:
+        return [n for ns in self.bus_nodes for n in ns].index(node)
 
     def simulator(self) -> DriveSimulator:
         s = self.scenario

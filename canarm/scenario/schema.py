@@ -127,6 +127,9 @@ class Arm(_Section):
     armature_kgm2: Annotated[Optional[tuple[NonNegative, ...]], Meta(
         description="`urdf` model: per joint, the rotor inertia reflected through the gear, known (null: none), "
                     "kg·m²")] = None
+    effort_limit_scale: Annotated[float, Meta(
+        gt=0, description="`urdf` model: the URDF's effort limits times this are each joint's torque limit "
+                          "(capped by drive.max_torque_Nm), e.g. 0.5 for drives half as strong")] = 1.0
 
 
 class PayloadSpec(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -276,6 +279,11 @@ class Controller(_Section):
         description="known bounds `[low, high]` per parameter; for m1, m2 low − delta > 0 keeps M̂ "
                     "invertible")] = ParameterBounds()
     delta: Annotated[float, Meta(gt=0, description="reset margin δ of (28)")] = 0.1
+    saturation: Annotated[Literal["through", "freeze", "correct"], Meta(
+        description="adaptation when the drives' torque limit clamps the torque: `through` adapts as if the "
+                    "computed torque were applied; `freeze` skips the updates that measure a clamped period and "
+                    "the one after; `correct` subtracts from E1 the error filter's response to "
+                    "M^-1 (tau computed - tau sent)")] = "through"
     accel_cutoff_hz: Annotated[Optional[Positive], Meta(
         description="low-pass on the differenced velocity (null: none), Hz")] = None
     bringup_timeout_s: Annotated[float, Meta(gt=0, description="the master's timeout per bring-up step, s")] = 0.5
@@ -393,6 +401,9 @@ class Output(_Section):
         description="also run the non-adaptive baseline and compare tracking")] = False
     tail_s: Annotated[float, Meta(
         gt=0, description="the window of the RMS servo error at the end of the run, s")] = 5.0
+    max_clamped_percent: Annotated[float, Meta(
+        ge=0, le=100, description="a run with a joint's torque clamped on more than this share of the cycles, or "
+                                  "on any cycle of the tail window, is not a valid rehearsal, %")] = 1.0
 
 
 U16 = Annotated[int, Meta(ge=0, le=0xFFFF)]
