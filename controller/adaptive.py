@@ -29,7 +29,9 @@ wire's quantisation took off) it reads  E'' + Kv E' + Kp E = M^-1 (W Phi + D).  
   k - 2; it and the update after it are skipped;
 - ``correct`` restores the error equation: E1 minus the response of the error filter
   (s + alpha) / (s^2 + kv s + kp), per joint, to M^-1 D, that input held over the period in
-  which the command acted (an exact zero-order-hold discretisation, `error_filter`).
+  which the command acted (an exact zero-order-hold discretisation, `error_filter`).  D is
+  the clamp's part (the wire's quantisation, at most half a per-mille step, is left out: it
+  changes nothing measurable, and a run that is never clamped stays the plain law bit for bit).
 
 The runner tells the law what it sent (`applied`) when the policy uses it (``uses_applied``).
 """
@@ -352,9 +354,13 @@ class AdaptiveComputedTorque:
     def applied(self, computed: Sequence[float], sent: Sequence[float], clamped: Sequence[int]) -> None:
         """What the master sent for this cycle's command: ``sent`` (clamped and quantised) for
         ``computed``, and per joint whether a limit clamped it."""
-        self._clamp_history = ((self._clamp_history << 1) | (1 if any(clamped) else 0)) & 0xF
-        if self.saturation == "correct":
-            d = [c - a for c, a in zip(computed, sent)]
+        hit = any(clamped)
+        self._clamp_history = ((self._clamp_history << 1) | (1 if hit else 0)) & 0xF
+        if hit and self.saturation == "correct":
+            # D on the clamped joints (sent there is the limit, which the wire holds exactly); the
+            # quantisation of the others (half a per-mille step at most, far below the noise) is
+            # left alone, so that a run the limit never clamps is the plain law, bit for bit
+            d = [c - a if k else 0.0 for c, a, k in zip(computed, sent, clamped)]
             # M^ of the control law that computed the command: this cycle's estimates and position
             if self._arrays:
                 self._u_next = self.model.solve_mass_matrix(self.estimates, self._q_last, d)

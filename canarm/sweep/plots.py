@@ -140,6 +140,11 @@ def summary_table(study: Study, rows: Sequence[Mapping[str, str]]) -> str:
             lines.append(f"{what} (mrad): " + ";  ".join(parts))
         resets = t.num("resets")[t.completed]
         lines.append(f"resets: {int(np.nansum(resets))} in total, in {int(np.sum(resets > 0))} of {ok} runs")
+        clamped = t.num("clamped_percent")[t.completed]
+        if np.any(clamped > 0):
+            invalid = sum(1 for r, c in zip(t.cells, t.completed) if c and r.get("valid_rehearsal") == "false")
+            lines.append(f"torque limit: clamped in {int(np.sum(clamped > 0))} of {ok} runs (max {np.nanmax(clamped):.1f} % "
+                         f"of the cycles); {invalid} not a valid rehearsal (the drives' torque limit)")
     if t.failed.any():
         reasons = Counter(r["reason"] or r["status"] for r in t.cells if r["failed"] == "true")
         lines.append(f"failed runs ({int(t.failed.sum())}), by reason:")
@@ -162,6 +167,7 @@ def _grid_table(t: Rows) -> list[str]:
     joints = range(1, study.n_joints + 1)
     head = "".join(f"{k:>{wk}}" for k, wk in zip(keys, w))
     head += f"{'runs':>6}{'failed':>8}{'converged':>11}{'converge s':>12}" + "".join(f"{f'rms e{j} mrad':>14}" for j in joints)
+    head += f"{'clamped %':>11}"
     out = [head]
     for combo in np.ndindex(*(len(study.grid[k]) for k in keys)):
         m = np.all(idx == combo, axis=1)
@@ -173,6 +179,8 @@ def _grid_table(t: Rows) -> list[str]:
         for j in joints:
             x = t.num(f"rms_e{j}_rad")[ok] * 1e3
             line += f"{_fmt(float(np.median(x)) if len(x) else math.nan, '.4g'):>14}"
+        x = t.num("clamped_percent")[ok]
+        line += f"{_fmt(float(np.median(x)) if len(x) else math.nan, '.3g'):>11}"
         out.append(line)
     return out
 

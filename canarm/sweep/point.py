@@ -54,7 +54,9 @@ def columns(study: Study) -> list[str]:
     cols.append("converge_s")
     cols += [f"rms_e{j}_rad" for j in range(1, study.n_joints + 1)]
     cols += [f"max_e{j}_rad" for j in range(1, study.n_joints + 1)]
-    cols += ["resets", "simulated_s", *TIMING_COLUMNS]
+    # the drives' torque limit: the share of cycles with a joint clamped, the tail window's
+    # clamped cycles (any joint) and the rehearsal verdict (report.json saturation)
+    cols += ["resets", "clamped_percent", "clamped_tail_cycles", "valid_rehearsal", "simulated_s", *TIMING_COLUMNS]
     return cols
 
 
@@ -108,4 +110,8 @@ def run_point(task: Task, stop: StopFlag | None = None) -> dict[str, Any]:
     row["converge_s"] = math.nan if any(math.isnan(c) for c in conv) else max(conv)
     for j, (rms, mx) in enumerate(zip(rep["tracking"]["rms_error_rad"], rep["tracking"]["max_abs_error_rad"]), 1):
         row[f"rms_e{j}_rad"], row[f"max_e{j}_rad"] = rms, mx
+    sat = rep["saturation"]
+    row.update(clamped_percent=sat["percent_any_clamped"],
+               clamped_tail_cycles=max((x["tail_cycles_clamped"] for x in sat["joints"]), default=0),
+               valid_rehearsal=sat["valid_rehearsal"])
     return row
