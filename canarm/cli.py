@@ -112,8 +112,11 @@ def cmd_schema(args: argparse.Namespace) -> int:
     return command(args.out, markdown=args.markdown)
 def cmd_plan(args: argparse.Namespace) -> int:
     from .plan import format_plan
+    from .run.command import feasibility
 
-    print(format_plan(_load(args)))
+    s = _load(args)
+    print(format_plan(s))
+    feasibility(s, args.strict)  # the torque the trajectory needs against each joint's limit
     return 0
 
 
@@ -231,6 +234,8 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check a scenario (and --set overrides) without running it")
     _scenario_args(p)
+    p.add_argument("--strict", action="store_true",
+                   help="a trajectory that needs more torque than a joint's limit is an error (exit 2), not a warning")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("scenarios", help="list the packaged scenarios")
@@ -245,8 +250,11 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE", help="file to write (default: stdout)")
     p.add_argument("--markdown", action="store_true", help="the table of every key (Markdown, as on the Scenarios page) instead")
     p.set_defaults(func=cmd_schema)
-    p = sub.add_parser("plan", help="each bus's load at the scenario's rate and the highest rate of 1, 2, 3 buses")
+    p = sub.add_parser("plan", help="each bus's load at the scenario's rate and the highest rate of 1, 2, 3 buses; "
+                       "the torque the trajectory needs against each joint's limit")
     _scenario_args(p)
+    p.add_argument("--strict", action="store_true",
+                   help="a trajectory that needs more torque than a joint's limit is an error (exit 2), not a warning")
     p.set_defaults(func=cmd_plan)
 
     from .commission.command import add_parser as add_eds_parser
@@ -279,9 +287,12 @@ def make_parser() -> argparse.ArgumentParser:
 def _usage_errors() -> tuple[type[Exception], ...]:
     """The errors that are a user's mistake. The controller's `ConfigurationError` counts only
     once its module is loaded (before that, nothing can have raised one): importing it up front
-    would load numpy into every ``canarm`` call, ``--help`` included."""
+    would load numpy into every ``canarm`` call, ``--help`` included.  So does `protocol.errors`'
+    root: a value the wire cannot carry is the set-up's, one line and exit 2."""
     adaptive = sys.modules.get("controller.adaptive")
-    return (scn.ScenarioError, UsageError, *((adaptive.ConfigurationError,) if adaptive is not None else ()))
+    protocol = sys.modules.get("protocol.errors")  # a value the wire cannot carry: one line, never a traceback
+    return (scn.ScenarioError, UsageError, *((adaptive.ConfigurationError,) if adaptive is not None else ()),
+            *((protocol.ProtocolError,) if protocol is not None else ()))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -90,6 +90,8 @@ class MasterGroup:
         self.masters = list(masters)
         self._sizes = [len(m.nodes) for m in self.masters]
         self._offsets = [sum(self._sizes[:i]) for i in range(len(self._sizes))]
+        for m, off in zip(self.masters, self._offsets):
+            m.joint_offset = off
         self.nodes = [n for m in self.masters for n in m.nodes]
         self.foreign = _ForeignWatches(self.masters)
         self._joint = [(m, j) for m in self.masters for j in range(len(m.nodes))]
@@ -140,6 +142,10 @@ class MasterGroup:
     @property
     def own_max_torques_Nm(self) -> list[float]:
         return self._cat("own_max_torques_Nm")
+
+    @property
+    def limit_warnings(self) -> list[str]:
+        return self._cat("limit_warnings")
 
     @property
     def limit_source(self) -> list[int]:

@@ -60,7 +60,8 @@ from .adaptive import ControllerError
 from .sdo_client import SdoTransfer, SdoTransferError
 
 __all__ = [
-    "CommissioningError", "Expect", "PdoConfig", "DrivePlan", "Found", "Commissioner", "MODE_CST",
+    "CommissioningError", "Expect", "PdoConfig", "DrivePlan", "Found", "Commissioner", "MODE_CST", "TorqueLimit",
+    "torque_limit",
     "PREDEFINED_RPDO", "PREDEFINED_TPDO", "PROFILE_DRIVE",
 ]
 
@@ -145,6 +146,38 @@ class Found(NamedTuple):
                             counts_per_rev=self.encoder_increments // self.motor_revolutions,
                             gear_ratio=self.gear[0] / self.gear[1], polarity=self.polarity,
                             zero_counts=self.zero_counts, velocity_unit=self.velocity_unit)
+
+
+class TorqueLimit(NamedTuple):
+    """A joint's torque limit in force once its drive is commissioned: the smaller of the
+    master's own and the drive's 0x6072 (``from_drive``: the drive's is the smaller).
+    ``refused``: the line that refuses a limit the wire cannot carry (its per mille of 0x6076
+    outside the target torque's i16); ``warning``: the master's own limit is above 0x6072."""
+
+    limit_Nm: float
+    from_drive: bool
+    refused: str | None = None
+    warning: str | None = None
+
+
+def torque_limit(node: int, joint: int, own_Nm: float, found: Found) -> TorqueLimit:
+    """The limit in force for ``joint`` (1-based) on drive ``node`` (see `TorqueLimit`)."""
+    drive = found.max_torque_Nm if found.max_torque_permille is not None else None
+    from_drive = drive is not None and drive < own_Nm
+    limit = drive if from_drive else own_Nm
+    sc = found.scaling
+    rated = f"0x6076 = {found.rated_torque_mNm} mNm"
+    if limit > sc.max_torque_Nm * (1.0 + 1e-12):
+        where = "the drive's 0x6072" if from_drive else "the master's torque limit (drive.max_torque_Nm)"
+        return TorqueLimit(limit, from_drive, refused=(
+            f"node {node} (joint {joint}): {where} of {limit:g} N·m is {limit / sc.rated_torque_Nm * 1000:.0f} "
+            f"per mille of the drive's rated torque ({rated}), outside the i16 target torque 0x6071; the largest "
+            f"limit that fits is {sc.max_torque_Nm:g} N·m"))
+    warning = None
+    if drive is not None and own_Nm > drive:
+        warning = (f"node {node} (joint {joint}): the master's torque limit {own_Nm:g} N·m is above the drive's "
+                   f"0x6072 = {found.max_torque_permille} per mille ({drive:g} N·m of {rated}): {drive:g} N·m in force")
+    return TorqueLimit(limit, from_drive, warning=warning)
 
 
 class _Read(NamedTuple):

@@ -36,7 +36,7 @@ from protocol.sync import SYNC_COUNTER_MAX, encode_sync, next_sync_counter
 
 from .adaptive import JointState
 from .bus_integrity import ForeignFrameWatch
-from .commissioning import PREDEFINED_RPDO, PREDEFINED_TPDO, DrivePlan, Found
+from .commissioning import PREDEFINED_RPDO, PREDEFINED_TPDO, CommissioningError, DrivePlan, Found, torque_limit
 
 #: The controlword that moves a drive one step towards Operation enabled, by its state.
 ENABLE_SEQUENCE: dict[PowerState, int] = {
@@ -128,6 +128,8 @@ class CanMaster:
         self.statuswords = [0] * n  # statuswords received
         self.limit_active = [0] * n  # of which with bit 11 set
         self.limit_active_first_s: list[float | None] = [None] * n
+        self.limit_warnings: list[str] = []  # the master's own limit above a drive's 0x6072
+        self.joint_offset = 0  # this bus's first joint in the run's joint order (several buses)
         self._tpdo_in: dict[int, tuple] = {}
         self._rpdo_out: list[tuple] = [()] * n
         for j, node in enumerate(self.nodes):
@@ -152,13 +154,13 @@ class CanMaster:
         tp = [(c.number, c.cob_id if c.cob_id is not None else PREDEFINED_TPDO[c.number - 1] + node,
                compile_pdo(plan.od, [map_entry(*e) for e in c.mapping], receive=False)) for c in plan.tpdo]
         self._set_layout(j, rp, tp)
+        lim = torque_limit(node, j + 1 + self.joint_offset, self.own_max_torques_Nm[j], found)
+        if lim.refused is not None:  # before NMT start: the caller stops the bring-up with this line
+            raise CommissioningError(lim.refused)
+        if lim.warning is not None:
+            self.limit_warnings.append(lim.warning)
         self.scalings[j] = found.scaling
-        own = self.own_max_torques_Nm[j]
-        drive = found.max_torque_Nm if found.max_torque_permille is not None else None
-        if drive is not None and drive < own:
-            self.max_torques_Nm[j], self.limit_source[j] = drive, CLAMP_DRIVE
-        else:
-            self.max_torques_Nm[j], self.limit_source[j] = own, CLAMP_MASTER
+        self.max_torques_Nm[j], self.limit_source[j] = lim.limit_Nm, CLAMP_DRIVE if lim.from_drive else CLAMP_MASTER
         self._rescale()
 
     def _set_layout(self, j: int, rpdos: list[tuple[int, int, PdoCodec]], tpdos: list[tuple[int, int, PdoCodec]]) -> None:

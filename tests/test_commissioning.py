@@ -264,10 +264,11 @@ def test_canarm_eds_is_what_the_master_reads() -> None:
 
 # ---------------------------------------------------------------------------- from a scenario
 
-def _scenario(drives: dict, nodes: list[int]):
+def _scenario(drives: dict, nodes: list[int], max_torque_Nm: float | None = None):
     from canarm import scenario as scn
 
-    return scn.load({"bus": {"nodes": nodes}, "drives": drives, "master": {"node_id": 127, "heartbeat_ms": 20}})
+    return scn.load({"bus": {"nodes": nodes}, "drives": drives, "master": {"node_id": 127, "heartbeat_ms": 20},
+                     **({"drive": {"max_torque_Nm": max_torque_Nm}} if max_torque_Nm is not None else {})})
 
 
 def test_configure_only_commissions_a_local_node() -> None:
@@ -356,7 +357,8 @@ MINIMAL_TPDOS = {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
                  2: {"mapping": [[0x6041, 0, 16], [0x6061, 0, 8]], "transmission": 20}}
 
 
-def _configure_local(channel: str, eds: Path, drives: dict, nodes: tuple[int, ...] = (NODE, NODE + 1)) -> tuple[list, list, str]:
+def _configure_local(channel: str, eds: Path, drives: dict, nodes: tuple[int, ...] = (NODE, NODE + 1),
+                     max_torque_Nm: float | None = None) -> tuple[list, list, str]:
     from canarm.commission.plans import configure_only, table
 
     local = [LocalDrive(channel, eds, node) for node in nodes]
@@ -365,8 +367,8 @@ def _configure_local(channel: str, eds: Path, drives: dict, nodes: tuple[int, ..
     bus = can.Bus(interface="virtual", channel=channel)
     try:
         # a generous SDO timeout: python-canopen's server answers from a thread of a busy host
-        cs = configure_only(_scenario({"default": {"eds": str(eds), "sdo_timeout_ms": 2000, **drives}}, list(nodes)),
-                            bus, boot_timeout_s=5.0)
+        cs = configure_only(_scenario({"default": {"eds": str(eds), "sdo_timeout_ms": 2000, **drives}}, list(nodes),
+                                      max_torque_Nm), bus, boot_timeout_s=5.0)
         return cs, local, table(cs)
     finally:
         bus.shutdown()
@@ -385,7 +387,8 @@ def _reads_back(c: Commissioner, drive: LocalDrive) -> dict:
 
 
 def test_minimal_vendor_eds_commissions_and_names_what_it_skips() -> None:
-    cs, local, text = _configure_local("minimal-local", MINIMAL, {"tpdo": MINIMAL_TPDOS})
+    # 0x6076 = 1.27 Nm and no 0x6072: the master's limit must fit the i16 per mille (41.6 Nm at most)
+    cs, local, text = _configure_local("minimal-local", MINIMAL, {"tpdo": MINIMAL_TPDOS}, max_torque_Nm=40.0)
     c = cs[0]
     assert c.done and c.found is not None
     final = _reads_back(c, local[0])
@@ -394,9 +397,10 @@ def test_minimal_vendor_eds_commissions_and_names_what_it_skips() -> None:
     assert (0x1400, 5) not in final
     assert local[0].node.sdo[0x6061].raw == 10
     assert c.found.identity == (0x00000B0B, None, None, None) and c.found.max_torque_permille is None
-    assert c.found.max_torque_Nm == 300.0 and c.found.scaling.counts_per_rev == 0x20000
+    assert c.found.max_torque_Nm == 40.0 and c.found.scaling.counts_per_rev == 0x20000
     assert c.found.velocity_unit == 0x00B50300  # no 0x60A9: increments per second
-    for line in ("absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (300 Nm)",
+    for line in ("absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (40 Nm)",
+                 "torque limit in force 40 Nm (the master's drive.max_torque_Nm)",
                  "absent: 0x1006, SYNC monitoring is not configured",
                  "absent: 0x1016, the drive does not watch the master's heartbeat",
                  "absent: 0x1400:05, the RPDO1 deadline (event timer) is not configured",
@@ -412,7 +416,7 @@ def test_factor_group_drive_commissions_and_its_units_are_read() -> None:
     cs, local, text = _configure_local("geared-local", GEARED, {"tpdo": {
         1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
         2: {"mapping": [[0x6041, 0, 16], [0x6077, 0, 16]], "transmission": 20}},
-        "heartbeat_consumer_ms": 300})
+        "heartbeat_consumer_ms": 300}, max_torque_Nm=20.0)  # 0x6076 = 0.64 Nm: 20.97 Nm fit the wire
     c = cs[0]
     final = _reads_back(c, local[0])
     assert final[(0x1019, 0)] == 240 and final[(0x1006, 0)] == 1000 and final[(0x1400, 5)] == 10

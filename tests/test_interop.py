@@ -362,13 +362,15 @@ IO_MODULE = Path(__file__).with_name("data") / "io-module.eds"
 def test_configure_only_commissions_a_minimal_vendor_drive(tmp_path: Path) -> None:
     pytest.importorskip("msgpack")
     path = tmp_path / "minimal.yaml"
-    path.write_text(yaml.safe_dump({"name": "minimal", "bus": {"nodes": [3, 5]}, "drives": {"default": {
+    path.write_text(yaml.safe_dump({"name": "minimal", "bus": {"nodes": [3, 5]}, "drive": {"max_torque_Nm": 40},
+                                    "drives": {"default": {
         "eds": str(MINIMAL), "sdo_timeout_ms": 2000, "tpdo": {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
                                       2: {"mapping": [[0x6041, 0, 16], [0x6061, 0, 8]], "transmission": 20}}}}}))
     out = _configure(tmp_path, path, nodes=[3, 5], eds=MINIMAL)
     assert out["returncode"] == 0, out["stderr"]
     text = out["stdout"]
-    assert "absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (300 Nm)" in text
+    assert "absent: 0x6072, the torque limit is the scenario's drive.max_torque_Nm (40 Nm)" in text
+    assert "torque limit in force 40 Nm (the master's drive.max_torque_Nm)" in text
     assert "absent: 0x1006, SYNC monitoring is not configured" in text and "absent: 0x1016" in text
     assert "absent: 0x1400:05" in text
     for node in (3, 5):
@@ -381,7 +383,8 @@ def test_configure_only_commissions_a_minimal_vendor_drive(tmp_path: Path) -> No
 def test_configure_only_commissions_a_factor_group_drive(tmp_path: Path) -> None:
     pytest.importorskip("msgpack")
     path = tmp_path / "geared.yaml"
-    path.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": [3, 5]}, "drives": {"default": {
+    path.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": [3, 5]}, "drive": {"max_torque_Nm": 20},
+                                    "drives": {"default": {
         "eds": str(GEARED), "heartbeat_consumer_ms": 300, "sdo_timeout_ms": 2000, "tpdo": ACME_TPDOS}}}))
     out = _configure(tmp_path, path, nodes=[3, 5], eds=GEARED)
     assert out["returncode"] == 0, out["stderr"]

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
-from controller.commissioning import Commissioner, CommissioningError
+from controller.commissioning import Commissioner, CommissioningError, torque_limit
 from protocol.nmt import Nmt, NmtCommand, NmtState, encode_nmt
 from protocol.od import map_entry
 from protocol.sdo import InitiateUpload, encode_request
@@ -73,9 +73,13 @@ def table(done: Sequence[Commissioner]) -> str:
                          f"revision {_hex(revision)}, serial {_hex(serial)}")
             permille = f"{f.max_torque_permille} permille" if f.max_torque_permille is not None else "no 0x6072"
             sc = f.scaling
+            lim = torque_limit(c.node, 0, c.plan.max_torque_Nm, f)
             lines.append(f"           modes {_hex(f.supported_modes)}, rated torque {f.rated_torque_mNm} mNm, "
                          f"max torque {permille} ({f.max_torque_Nm:g} Nm), "
                          f"encoder {f.encoder_increments} inc / {f.motor_revolutions} rev")
+            lines.append(f"           torque limit in force {lim.limit_Nm:g} Nm ("
+                         + ("the drive's 0x6072" if lim.from_drive else "the master's drive.max_torque_Nm")
+                         + (f"; {lim.warning.split(': ', 1)[1]}" if lim.warning else "") + ")")
             lines.append(f"           gear {f.gear[0]}:{f.gear[1]}, polarity 0x{f.polarity:02X}, zero {f.zero_counts} inc, "
                          f"velocity unit 0x{f.velocity_unit:08X} ({sc.velocity_unit_name}): "
                          f"{sc.velocity_step_radps:.4g} rad/s at the joint per count")
@@ -149,6 +153,11 @@ def configure_only(s: Scenario, bus: can.BusABC, *, clock: Callable[[], float] =
             tried = ", ".join(f"node {n}: {probed.get(n, (0, 0))[1]} SDO upload(s) of 0x1000 unanswered" for n in silent)
             raise CommissioningError(f"node(s) {', '.join(map(str, silent))} not found within {wait_s:g} s "
                                      f"(master.boot_timeout_s): {reset}no boot-up or heartbeat; {tried}")
+    for j, c in enumerate(cs):  # a limit the wire cannot carry is refused here too, as the run does
+        if c.found is not None:
+            lim = torque_limit(c.node, j + 1, c.plan.max_torque_Nm, c.found)
+            if lim.refused is not None:
+                raise CommissioningError(lim.refused)
     return cs
 
 

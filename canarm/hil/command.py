@@ -101,6 +101,9 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
         require_mcap()
     s = with_channels(args, s)
     realtime_checks(s)
+    from ..run.feasibility import warn
+
+    warn(build(s))  # the torque the trajectory needs against the master's limits (the drives' come later)
     out = out_dir(args.out, s.name)
     progress = None if args.quiet else sys.stderr
     report, run = run_realtime(s, out, opts=rt_options(args, s, progress), with_sim=with_sim,
@@ -120,7 +123,7 @@ def realtime(args: argparse.Namespace, s: Scenario, *, with_sim: bool) -> int:
         from ..analyze.mcapfile import write_run_mcap
 
         write_run_mcap(out, run.records.command_ns)
-    if result.status == "bringup_failed":
+    if result.status in ("bringup_failed", "protocol_error"):
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
     print(summary_table(report))

@@ -28,6 +28,7 @@ from typing import Any, Protocol, TextIO
 from dynamics.linalg import NotPositiveDefiniteError
 from protocol.cia402 import ControlCommand
 from protocol.echo import ECHO_REQUEST_ID
+from protocol.errors import ProtocolError
 from protocol.frames import Function, cob_id
 
 from . import floors as fl
@@ -471,6 +472,9 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
         run.forced_stop = True
     except RunError as exc:  # BringupError: a drive that does not answer, the set-up's fault (exit 2)
         loop.fail("bringup_failed" if isinstance(exc, BringupError) else "failed", str(exc))
+        run.forced_stop = True
+    except ProtocolError as exc:  # a value the wire cannot carry: the set-up's, reported as exit 2
+        loop.fail("protocol_error", f"{type(exc).__name__}: {exc}")
         run.forced_stop = True
     except KeyboardInterrupt:  # only with a ControllerLoop that has no interrupt()
         loop.fail("interrupted", f"interrupted at cycle {loop.result.cycles_done} of {loop.n_cycles}")

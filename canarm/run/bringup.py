@@ -192,7 +192,13 @@ class Bringup:
                 raise BringupError(str(exc)) from None
             if c.done and c.found is not None:
                 m.sdo_listening[j] = False
-                m.configure(j, c.plan, c.found)
+                warned = len(m.limit_warnings)
+                try:
+                    m.configure(j, c.plan, c.found)  # refuses a torque limit the wire cannot carry
+                except CommissioningError as exc:
+                    raise BringupError(str(exc)) from None
+                for line in m.limit_warnings[warned:]:
+                    self.event(t_bus, m.nodes[j], "torque_limit", line)
                 self.event(t_bus, m.nodes[j], "commissioned",
                            f"{c.transfers} SDO transfers in {c.seconds * 1e3:.1f} ms ({c.plan.eds_name})")
 

@@ -30,6 +30,10 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
         from ..analyze.mcapfile import require_mcap
 
         require_mcap()
+    from .feasibility import warn
+    from .setup import build
+
+    warn(build(s))  # before the run: the torque the trajectory needs against each joint's limit
     out = out_dir(args.out, s.name)
     progress = None if args.quiet else sys.stderr
     with Plotter(fork=s.output.plots) as plotter:  # imports matplotlib in a child while the loop runs
@@ -45,7 +49,7 @@ def lockstep(args: argparse.Namespace, s: scn.Scenario) -> int:
         from ..analyze.mcapfile import write_run_mcap
 
         write_run_mcap(out)
-    if result.status == "bringup_failed":  # a drive that does not answer: the set-up, not the run
+    if result.status in ("bringup_failed", "protocol_error"):  # a drive that does not answer: the set-up, not the run
         print(f"canarm: error: {result.error} (report: {out}/report.json)", file=sys.stderr)
         return EXIT_USAGE
     print(summary_table(report))
@@ -72,10 +76,23 @@ def write_outputs(out: Path, result: RunResult, baseline: RunResult | None = Non
     return report
 
 
-def validate(args: argparse.Namespace, s: scn.Scenario) -> int:
+def feasibility(s: scn.Scenario, strict: bool) -> None:
+    """The torque the desired trajectory needs against each joint's limit (`feasibility`): a
+    warning line per joint over it, or with ``strict`` one error line naming them (exit 2)."""
+    from .feasibility import needs
     from .setup import build
 
-    build(s).controller()  # the controller's own checks (SPR, bounds) run here too
+    setup = build(s)
+    setup.controller()  # the controller's own checks (SPR, bounds) run here too
+    over = [x for x in needs(setup) if not x.fits]
+    if over and strict:
+        raise UsageError("; ".join(x.line() for x in over) + " (--strict)")
+    for x in over:
+        print(f"canarm: warning: {x.line()}", file=sys.stderr)
+
+
+def validate(args: argparse.Namespace, s: scn.Scenario) -> int:
+    feasibility(s, getattr(args, "strict", False))
     print(f"{s.name}: valid")
     return EXIT_OK
 

@@ -20,6 +20,7 @@ from typing import TextIO
 
 from dynamics.linalg import NotPositiveDefiniteError
 from firmware_sim.node import SimBusNode
+from protocol.errors import ProtocolError
 
 from ..interrupt import StopFlag
 from ..scenario import Scenario
@@ -132,6 +133,8 @@ def run_lockstep(
         loop.result.mass_matrix_not_pd = True
     except BringupError as exc:
         loop.fail("bringup_failed", str(exc))
+    except ProtocolError as exc:  # a value the wire cannot carry: the set-up's, reported as exit 2
+        loop.fail("protocol_error", f"{type(exc).__name__}: {exc}")
     except RunError as exc:
         loop.fail("failed", str(exc))
     except KeyboardInterrupt:

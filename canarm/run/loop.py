@@ -171,6 +171,7 @@ class ControllerLoop:
                            "position_resolution_rad": sc.position_step_rad,
                            "velocity_resolution_radps": sc.velocity_step_radps}
                     for node, sc, t in zip(self.master.nodes, self.master.scalings, self.master.max_torques_Nm)}
+                self._feasibility(t_bus)
                 self._enter(Phase.ENABLE, t_bus)
         elif phase is Phase.ENABLE:
             if self.bringup.again and self.bringup.recommission(t_bus):
@@ -199,6 +200,18 @@ class ControllerLoop:
             if self.shutdown.step(t_bus, self._last_torque, self.k >= 0, self._stop_reason):
                 self._finish()
         self.c += 1
+
+    def _feasibility(self, t_bus: float) -> None:
+        """Before the drives are enabled: the torque the desired trajectory needs against each
+        joint's limit in force (commissioning has read the drives' 0x6072); an event per joint
+        over it."""
+        from .feasibility import needs, section
+
+        found = needs(self.setup, self.master.max_torques_Nm)
+        self.result.feasibility = section(found)
+        for x in found:
+            if not x.fits:
+                self._event(t_bus, x.node, "torque_infeasible", x.line())
 
     @property
     def done(self) -> bool:
@@ -392,6 +405,12 @@ class ControllerLoop:
                        for m in masters]
         r.rx_errors = {"controller": dict(self.master.rx_errors)}
         m = self.master
+        r.commissioned = {c.node: {"done": c.done, "transfers": c.transfers,
+                                   "found": c.found._asdict() if c.found is not None else None,
+                                   "written": [[f"0x{i:04X}:{sub:02X}", name, value] for i, sub, name, value in c.written],
+                                   "skipped": list(c.skipped)}
+                          for c in self.bringup.commissioners if c.started_s is not None}
+        r.limit_warnings = list(m.limit_warnings)
         r.limits = [{"node": node, "limit_Nm": lim, "source": CLAMP_NAMES[src], "master_limit_Nm": own,
                      "peak_clamped_Nm": peak if t is not None else None, "peak_clamped_t_s": t,
                      "statuswords": sw, "statusword_bit11": b11, "statusword_bit11_first_s": b11_s}

@@ -63,6 +63,10 @@ class RunResult:
     #: per joint, what the master knew of its torque limit at the end (report `saturation`)
     limits: list[dict] = field(default_factory=list)
     frozen_updates: int = 0  # updates skipped by controller.saturation = freeze
+    #: node -> what its commissioning found and wrote (also when bring-up stopped after it)
+    commissioned: dict = field(default_factory=dict)
+    limit_warnings: list[str] = field(default_factory=list)  # the master's limit above a drive's 0x6072
+    feasibility: dict = field(default_factory=dict)  # the torque the trajectory needs, per joint (feasibility)
 
 
 class TraceWriter:

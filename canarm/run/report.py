@@ -143,7 +143,9 @@ def build_report(result: RunResult, baseline: RunResult | None = None) -> dict[s
                    # what the master read from each drive (0x6076, 0x608F, 0x6072) and converts with
                    "scaling": {str(n): v for n, v in result.drive_scaling.items()},
                    # how bring-up found each drive (boot-up, heartbeat, SDO probe, after reset) and when
-                   "found": {str(n): v for n, v in result.drives_found.items()}},
+                   "found": {str(n): v for n, v in result.drives_found.items()},
+                   # what each drive's SDO commissioning read and wrote (kept when bring-up stopped)
+                   "commissioned": {str(n): v for n, v in result.commissioned.items()}},
         "plant_events": [{**e, "value": to_plain(e["value"])} for e in result.plant_events],  # a payload: its fields
         "events": result.events,
         "scenario": s.to_dict(),

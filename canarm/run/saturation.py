@@ -80,6 +80,9 @@ def saturation_section(result: RunResult) -> dict[str, Any]:
         "max_clamped_percent": share,
         "tail_s": s.output.tail_s,
         "joints": joints,
+        "warnings": list(result.limit_warnings),
+        # the torque the desired trajectory needs against each joint's limit in force (feasibility)
+        "feasibility": result.feasibility or None,
         "valid_rehearsal": not reasons,
         "verdict": f"{VERDICT} ({'; '.join(reasons)})" if reasons else None,
     }
@@ -87,7 +90,12 @@ def saturation_section(result: RunResult) -> dict[str, Any]:
 
 def summary_lines(section: dict[str, Any]) -> list[str]:
     """One line per joint whose torque was clamped, then the verdict (nothing when none was)."""
-    lines = []
+    lines = [f"warning: {w}" for w in section.get("warnings", [])]
+    feasible = section.get("feasibility") or {}
+    for x in feasible.get("joints", []):
+        if not x["fits"]:
+            lines.append(f"warning: joint {x['joint']} (node {x['node']}): the desired trajectory needs "
+                         f"{x['peak_Nm']:.1f} N·m at t = {x['t_s']:.3f} s, above its torque limit of {x['limit_Nm']:g} N·m")
     for x in section.get("joints", []):
         if not x["cycles_clamped"] and not x["statusword_bit11"]:
             continue
