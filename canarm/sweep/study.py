@@ -209,7 +209,12 @@ def load_study(source: str | Path | Mapping) -> Study:
     except ScenarioError as exc:
         raise ScenarioError(f"study {label}: the base scenario with `set` applied is not valid: {exc}") from None
     cluster, workers = _engine(data.get("engine"))
-    model = MODELS[base["arm"]["model"]]
+    if base["arm"]["model"] == "urdf":  # the parameters a URDF arm's controller adapts: from its set-up
+        from ..run.setup import build
+
+        model = build(scn.load(base, [])).model
+    else:
+        model = MODELS[base["arm"]["model"]]
     return Study(name=name, source=label, base=base, seed=seed, fixed=fixed, grid=grid, random=random,
                  samples=samples, convergence=_convergence(data.get("convergence")), cluster=cluster,
                  workers=workers, names=tuple(model.parameter_names), n_joints=model.n_joints)
