@@ -81,6 +81,9 @@ class NodeState:
     emcy: list[dict[str, Any]] = field(default_factory=list)
     emcy_count: int = 0
     frames_from: int = 0
+    statuswords: int = 0  # statuswords (0x6041) a TPDO carried
+    limit_active: int = 0  # of which with bit 11 "internal limit active" (the drive clamped its torque)
+    limit_active_first_t: float | None = None
 
 
 @dataclass
@@ -104,6 +107,7 @@ class BusState:
     explen: np.ndarray = field(default_factory=lambda: np.full(0x800, -1, dtype=np.int16))
     pdo_node: np.ndarray = field(default_factory=lambda: np.zeros(0x800, dtype=np.int16))
     tpdo1: np.ndarray = field(default_factory=lambda: np.zeros(0x800, dtype=bool))
+    sw_offset: np.ndarray = field(default_factory=lambda: np.full(0x800, -1, dtype=np.int16))  # 0x6041's byte in a TPDO
     # SYNC cycles
     syncs: int = 0
     sync_interval: Sample = field(default_factory=Sample)
@@ -185,6 +189,7 @@ class Analysis:
         b.explen[Function.SYNC] = -2  # 0 or 1 (with the counter): checked apart
         b.pdo_node[:] = 0
         b.tpdo1[:] = False
+        b.sw_offset[:] = -1
         for (bus, cob), p in self.mapping.by_cob.items():
             if bus != b.index:
                 continue
@@ -192,6 +197,12 @@ class Analysis:
             b.explen[cob] = p.length
             b.pdo_node[cob] = p.node
             b.tpdo1[cob] = p.name == "TPDO1"
+            if not p.receive:
+                bits = 0
+                for index, sub, width in p.entries:
+                    if (index, sub, width) == (0x6041, 0, 16) and bits % 8 == 0:
+                        b.sw_offset[cob] = bits // 8
+                    bits += width
 
     def _feed_bus(self, b: BusState, c: Chunk | None) -> None:
         while c is not None:
@@ -325,6 +336,20 @@ class Analysis:
                                "error_register": f"0x{e.error_register:02X}",
                                "register_text": error_register_text(e.error_register),
                                "vendor": bytes(e.manufacturer).hex()})
+        # statusword bit 11 "internal limit active", in the TPDOs that carry 0x6041 (little-endian)
+        off = b.sw_offset[cob11]
+        sw = np.nonzero((off >= 0) & plain & (c.dlc == b.explen[cob11]))[0]
+        if sw.size:
+            words = c.data[sw, off[sw]].astype(np.int64) | (c.data[sw, off[sw] + 1].astype(np.int64) << 8)
+            nodes = b.pdo_node[cob11[sw]]
+            for nd in np.unique(nodes):
+                s = self.node(b, int(nd))
+                mine = nodes == nd
+                s.statuswords += int(mine.sum())
+                hit = np.nonzero(mine & ((words & 0x800) != 0))[0]
+                s.limit_active += int(hit.size)
+                if hit.size and s.limit_active_first_t is None:
+                    s.limit_active_first_t = float(c.t[sw[hit[0]]])
         # NMT commands from the master
         for j in np.nonzero((kind == K["NMT"]) & (c.dlc >= 2))[0]:
             cmd, target = int(c.data[j, 0]), int(c.data[j, 1])

@@ -64,6 +64,9 @@ def _node(a: Analysis, b: BusState, s: NodeState) -> dict[str, Any]:
         "rpdo_late": s.rpdo_doubled,
         "emcy_count": s.emcy_count,
         "emcy": s.emcy,
+        # statusword bit 11 "internal limit active" (the drive clamped the torque to its 0x6072)
+        "statusword_bit11": {"statuswords": s.statuswords, "set": s.limit_active,
+                             "first_t_s": s.limit_active_first_t},
     }
 
 
@@ -201,6 +204,10 @@ def summary_lines(r: dict[str, Any]) -> list[str]:
             if x["emcy_count"]:
                 e = x["emcy"][0] if x["emcy"] else None
                 parts.append(f"{x['emcy_count']} EMCY" + (f" (first {e['code']} {e['text']})" if e else ""))
+            b11 = x["statusword_bit11"]
+            if b11["set"]:
+                parts.append(f"statusword bit 11 (internal limit active) in {b11['set']} of {b11['statuswords']} "
+                             f"statuswords, first at {b11['first_t_s']:.3f} s;")
             lines.append(" ".join(parts))
     s = r["sdo"]
     if s["transfers"] or s["undecodable_frames"]:
