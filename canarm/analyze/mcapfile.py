@@ -49,7 +49,9 @@ SCHEMAS: Final[dict[str, dict[str, Any]]] = {
     "canarm.TorqueCommand": {
         "type": "object", "title": "canarm.TorqueCommand",
         "properties": {"timestamp": _TIME, "name": {"type": "array", "items": {"type": "string"}},
-                       "torque_Nm": _NUMS},
+                       "torque_Nm": _NUMS,
+                       # per joint: 0, or the limit that clamped it (1 the master's own, 2 the drive's 0x6072)
+                       "clamped": {"type": "array", "items": {"type": "integer"}}},
         "required": ["timestamp", "name", "torque_Nm"]},
     "canarm.ParameterEstimates": {
         "type": "object", "title": "canarm.ParameterEstimates",
@@ -216,6 +218,7 @@ def write_run_mcap(run_dir: Path, command_latency_ns: Any = None) -> Path:
             qi = [col[f"q{j}"] for j in joints]
             ei = [col[f"e{j}"] for j in joints]
             ti = [col[f"tau{j}"] for j in joints]
+            si = [col[f"sat{j}"] for j in joints if f"sat{j}" in col]  # trace.csv's clamp codes (not in old runs)
             pi = [col[n] for n in names]
             js = out.channel("/joint_states", "canarm.JointStates")
             tq = out.channel("/torque_command", "canarm.TorqueCommand")
@@ -230,7 +233,8 @@ def write_run_mcap(run_dir: Path, command_latency_ns: Any = None) -> Path:
                 qd = [x + y for x, y in zip(q, e)]  # e = desired - measured (controller.adaptive.servo_errors)
                 out.add(js, ns, f'{{"timestamp":{st},"name":{jn},"position_desired_rad":{json.dumps(qd)},'
                         f'"position_measured_rad":{json.dumps(q)},"error_rad":{json.dumps(e)}}}')
-                out.add(tq, ns, f'{{"timestamp":{st},"name":{jn},"torque_Nm":[{",".join(r[i] for i in ti)}]}}')
+                clamped = f',"clamped":[{",".join(str(int(float(r[i]))) for i in si)}]' if si else ""
+                out.add(tq, ns, f'{{"timestamp":{st},"name":{jn},"torque_Nm":[{",".join(r[i] for i in ti)}]{clamped}}}')
                 out.add(pe, ns, f'{{"timestamp":{st},"estimate":{{'
                         + ",".join(f'"{n}":{r[i]}' for n, i in zip(names, pi)) + "}" + true_text + "}")
         timing = run_dir / "timing.csv"

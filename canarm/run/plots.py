@@ -217,6 +217,19 @@ def estimate_limits(est: np.ndarray, true: np.ndarray) -> tuple[float, float]:
     return lo - ESTIMATE_MARGIN * span, hi + ESTIMATE_MARGIN * span
 
 
+def _shade_clamped(ax: Axes, result: RunResult, j: int | None = None) -> None:
+    """Shade the cycles whose torque a limit clamped: joint ``j``'s, or any joint's (None);
+    one artist however many stretches (report.json ``saturation`` has the counts)."""
+    c = result.clamped
+    if c.size == 0 or len(c) != len(result.t_s):
+        return
+    mask = (c[:, j] != 0) if j is not None else (c != 0).any(axis=1)
+    if not mask.any():
+        return
+    ax.fill_between(result.t_s, 0.0, 1.0, where=mask, step="post", transform=ax.get_xaxis_transform(),
+                    color="C1", alpha=0.18, lw=0, label="torque clamped" if j is not None else "a joint's torque clamped")
+
+
 def _estimate(ax: Axes, result: RunResult, j: int) -> None:
     """Estimate of parameter ``j`` against its true value, with its known bounds [l, h] (outside
     shaded) and the reset thresholds l − δ, h + δ (dashed): the same elements on every estimate
@@ -244,6 +257,7 @@ def _estimate(ax: Axes, result: RunResult, j: int) -> None:
     ax.plot([], [], color="C3", ls="--", lw=0.8, label=f"{RESET} (δ = {d:g})")
     ax.set_ylim(y0, y1)
     _events(ax, result, text=False)
+    _shade_clamped(ax, result)
     ax.set_xlabel("t (s)")
     ax.set_ylabel(f"{name} ({unit(name)})")
     ax.set_xlim(0.0, _duration(result))
@@ -377,6 +391,7 @@ def _error_axes(ax: Axes, result: RunResult, j: int) -> None:
     ax.axhline(0.0, color="k", lw=0.6, zorder=0)
     ax.axvspan(end - tail_s, end, color="0.5", alpha=0.12, lw=0)
     _events(ax, result)
+    _shade_clamped(ax, result, j)
     ax.set(ylabel=f"e{j + 1} (mrad)", xlim=(0.0, end))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
