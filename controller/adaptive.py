@@ -272,7 +272,7 @@ class AdaptiveComputedTorque:
     initial: tuple[float, ...]
     period_s: float
     accel_cutoff_hz: float | None = None
-    saturation: str = "through"  # through | freeze | correct (see the module's docstring)
+    saturation: str = "through"  # through | freeze | correct (see the module's docstring); scenarios default to correct
 
     estimates: Vector = field(init=False, default=())
     resets: int = field(init=False, default=0)

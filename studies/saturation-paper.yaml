@@ -1,4 +1,4 @@
-# The drives' torque limit and the adaptation policies (controller.saturation, issue 28): the
+# The drives' torque limit and the adaptation policies (controller.saturation): the
 # paper scenario with drive.max_torque_Nm at 300 (the default: never clamped), 120, 90, 60 and
 # 45 N·m, each with the three policies: through (adapt as if the computed torque were applied),
 # freeze (skip the updates that measure a clamped period and the one after) and correct

@@ -78,11 +78,20 @@ def test_the_45_Nm_paper_run_counts_its_clamped_cycles(tmp_path: Path, capsys: p
         assert np.all(np.abs(trace[f"tau{j}"][clamped]) == 45.0)
         assert np.all(np.abs(trace[f"tau{j}"][~clamped]) <= 45.0)
         assert x["peak_demand_Nm"] > 45.0 and x["by_master"] == x["cycles_clamped"] and x["by_drive"] == 0
-    # the issue's independent implementation of the same loop: 24 409 of 30 000 cycles with a
-    # joint clamped, 54 097 resets (its own noise stream and integrator: within 1 %)
-    assert sat["cycles_any_clamped"] == pytest.approx(24409, rel=0.01)
-    assert rep["adaptation"]["resets"] == pytest.approx(54097, rel=0.01)
     assert sat["feasibility"]["joints"][0]["fits"] is False and sat["feasibility"]["joints"][1]["fits"] is True
+    # the default policy (correct) keeps the estimates though the run is lost: m1, m2 within 5 %
+    assert sat["policy"] == "correct" and rep["adaptation"]["resets"] == 0
+    assert max(abs(x) for x in rep["parameters"]["error_percent"][:2]) < 5.0
+
+
+def test_the_45_Nm_run_adapting_through_the_clamp_is_the_independent_implementations() -> None:
+    """An implementation of the same loop that is not canarm's (the issue's), adapting through
+    the clamp: 24 409 of 30 000 cycles with a joint clamped, 54 097 resets, m1 ends +150 %.
+    Its own noise stream and integrator: the counts agree within 1 %."""
+    rep = build_report(run_lockstep(_paper("drive.max_torque_Nm=45", "controller.saturation=through")))
+    assert rep["saturation"]["cycles_any_clamped"] == pytest.approx(24409, rel=0.01)
+    assert rep["adaptation"]["resets"] == pytest.approx(54097, rel=0.01)
+    assert rep["parameters"]["error_percent"][0] == pytest.approx(150.0, abs=0.5)  # m1 at its upper bound
 
 
 def test_the_counts_are_the_records_counted_one_by_one() -> None:

@@ -280,10 +280,10 @@ class Controller(_Section):
                     "invertible")] = ParameterBounds()
     delta: Annotated[float, Meta(gt=0, description="reset margin δ of (28)")] = 0.1
     saturation: Annotated[Literal["through", "freeze", "correct"], Meta(
-        description="adaptation when the drives' torque limit clamps the torque: `through` adapts as if the "
-                    "computed torque were applied; `freeze` skips the updates that measure a clamped period and "
-                    "the one after; `correct` subtracts from E1 the error filter's response to "
-                    "M^-1 (tau computed - tau sent)")] = "through"
+        description="adaptation when the drives' torque limit clamps the torque: `correct` subtracts from E1 the "
+                    "error filter's response to M^-1 (tau computed - tau sent); `freeze` skips the updates that "
+                    "measure a clamped period and the one after; `through` adapts as if the computed torque were "
+                    "applied (the paper's law as written). A run never clamped is the same under all three")] = "correct"
     accel_cutoff_hz: Annotated[Optional[Positive], Meta(
         description="low-pass on the differenced velocity (null: none), Hz")] = None
     bringup_timeout_s: Annotated[float, Meta(gt=0, description="the master's timeout per bring-up step, s")] = 0.5
