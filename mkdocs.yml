@@ -69,6 +69,7 @@ nav:
       - Drive units: drive-units.md
       - CANopen behaviour: canopen-behaviour.md
       - Power-up: power-up.md
+      - Torque limits: torque-limits.md
   - Real time and HIL:
       - realtime.md
       - The timing report: realtime-timing.md
