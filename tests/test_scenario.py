@@ -113,7 +113,7 @@ def test_unknown_key_lists_the_known_ones() -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario("paper", ["output.colour=red"])
     assert str(info.value) == ("unknown key 'output.colour' (expected one of: trace_rate_hz, plots, compare_baseline, "
-                               "tail_s)")
+                               "tail_s, max_clamped_percent)")
     with pytest.raises(ScenarioError, match=r"^unknown key 'faults\[0\]\.colour' \(expected one of: kind, frames, "
                                             r"nodes, from, probability"):
         load_scenario("paper", ["faults=[{kind: drop, colour: red}]"])

@@ -24,7 +24,7 @@ def test_two_link_urdf_reproduces_the_closed_form_paper_run(tmp_path: Path) -> N
         assert r.status == "completed", r.error
         rows[name] = np.loadtxt(out / "trace.csv", delimiter=",", skiprows=1)
     a, b = rows["paper"], rows["two-link-urdf"]
-    assert a.shape == b.shape == (300, 19)
+    assert a.shape == b.shape == (300, 21)  # t, 6 estimates, 2 errors, 2 positions, 2 torques, 6 true, 2 clamp codes
     np.testing.assert_allclose(b[-1, 1:7], a[-1, 1:7], rtol=1e-6)  # final estimates
     assert np.abs(b[:, 7:9] - a[:, 7:9]).max() <= 1e-6  # servo errors, every traced row
     assert not np.allclose(a[-1, 1:7], a[0, 1:7])  # the estimates did move
