@@ -50,6 +50,10 @@ from dynamics.models import ArmModel, Vector
 from .trajectory import Desired, SumOfSines
 
 
+#: The error filter's state (rad, rad/s) below which, with no input to come, it is at rest.
+FILTER_REST = 1e-12
+
+
 class ControllerError(Exception):
     """Root of the controller package's errors."""
 
@@ -283,7 +287,7 @@ class AdaptiveComputedTorque:
     _lp_gain: float = field(init=False, default=1.0)
     _gap: int = field(init=False, default=0)  # stale samples since the last fresh one
     frozen_updates: int = field(init=False, default=0)  # updates skipped by saturation = freeze
-    _clamp_history: int = field(init=False, default=0)  # bit i: the command of cycle k - 1 - i was clamped
+    clamp_history: int = field(init=False, default=0)  # bit i: the command of cycle k - 1 - i was clamped (4 bits)
 
     def __post_init__(self) -> None:
         self.gains.check_spr()
@@ -310,6 +314,9 @@ class AdaptiveComputedTorque:
         self._u_later = [0.0] * n
         self._q_last: Sequence[float] = (0.0,) * n
         self.correction = [0.0] * n  # the filter's output this cycle, subtracted from E1
+        # the filter runs from the first clamp until its response has died out (FILTER_REST):
+        # a run that is never clamped pays nothing for it
+        self.filter_active = False
         self.estimates = tuple(float(x) for x in self.initial)
         self._accel = (0.0,) * n
         # n joints through numpy (a model with the sparse M^-1 solve): the arrays of the law
@@ -346,16 +353,17 @@ class AdaptiveComputedTorque:
         """Periods that passed without a cycle (a real-time loop skipped its deadlines): the
         next velocity sample is differenced over them, and does not move the estimates."""
         self._gap += periods
-        if self.saturation == "correct":
+        if self.filter_active:
             for _ in range(periods):
                 self._step_filter()
 
     # ------------------------------------------------------------------ saturation policies
     def applied(self, computed: Sequence[float], sent: Sequence[float], clamped: Sequence[int]) -> None:
         """What the master sent for this cycle's command: ``sent`` (clamped and quantised) for
-        ``computed``, and per joint whether a limit clamped it."""
+        ``computed``, and per joint whether a limit clamped it.  A runner may leave it out on
+        cycles that clamped nothing while ``clamp_history`` is 0 (it would change nothing)."""
         hit = any(clamped)
-        self._clamp_history = ((self._clamp_history << 1) | (1 if hit else 0)) & 0xF
+        self.clamp_history = ((self.clamp_history << 1) | (1 if hit else 0)) & 0xF
         if hit and self.saturation == "correct":
             # D on the clamped joints (sent there is the limit, which the wire holds exactly); the
             # quantisation of the others (half a per-mille step at most, far below the noise) is
@@ -366,6 +374,7 @@ class AdaptiveComputedTorque:
                 self._u_next = self.model.solve_mass_matrix(self.estimates, self._q_last, d)
             else:
                 self._u_next = solve_spd(self.model.mass_matrix(self.estimates, self._q_last), d)
+            self.filter_active = True
 
     def _step_filter(self) -> None:
         """One period of the error filter: the input is M^-1 D of the command that acted over it
@@ -377,11 +386,15 @@ class AdaptiveComputedTorque:
             z[j] = a00 * zj + a01 * zdj + b0 * u[j]
             zd[j] = a10 * zj + a11 * zdj + b1 * u[j]
             out[j] = zd[j] + self.gains.alpha[j] * z[j]
+        if not any(self._u_later) and all(abs(x) < FILTER_REST for x in (*z, *zd)):
+            # at rest, nothing more to come: exactly zero, and off until the next clamp
+            self._z, self._zd, self.correction = [0.0] * len(z), [0.0] * len(z), [0.0] * len(z)
+            self.filter_active = False
 
     def _frozen(self) -> bool:
         """``freeze``: this update measures the period of a clamped command (cycle k - 2), or
         is the one after it (k - 3)."""
-        if self._clamp_history & 0b110:
+        if self.clamp_history & 0b110:
             self.frozen_updates += 1
             return True
         return False
@@ -409,13 +422,13 @@ class AdaptiveComputedTorque:
         policy = self.saturation
         if policy != "through":
             self._q_last = q
-            if policy == "correct":
+            if self.filter_active:
                 self._step_filter()
-            elif adapt and self._frozen():
+            elif policy == "freeze" and adapt and self._frozen():
                 adapt = False
         if ad.enabled and adapt:
             e1 = [edj + a * ej for edj, a, ej in zip(ed, self.gains.alpha, e)]
-            if policy == "correct":
+            if self.filter_active:
                 e1 = [x - c for x, c in zip(e1, self.correction)]
             w = self.model.regressor(q, qd, qdd)
             m_hat = self.model.mass_matrix(p, q)
@@ -473,14 +486,14 @@ class AdaptiveComputedTorque:
         policy = self.saturation
         if policy != "through":
             self._q_last = q
-            if policy == "correct":
+            if self.filter_active:
                 self._step_filter()
-            elif adapt and self._frozen():
+            elif policy == "freeze" and adapt and self._frozen():
                 adapt = False
         if ad.enabled and adapt:
             w = model.regressor(q, qd, qdd)
             e1 = ed + self._alpha * e
-            if policy == "correct":
+            if self.filter_active:
                 e1 = e1 - np.asarray(self.correction)
             y = model.solve_mass_matrix(p, q, e1)  # (27); raises unless M^ > 0
             p = p + self._dt_gamma * (w.T @ y)

@@ -157,6 +157,11 @@ class MasterGroup:
         return self._cat("clamped")
 
     @property
+    def clamped_any(self) -> bool:
+        """The last write clamped some joint's torque."""
+        return any(m.clamped_any for m in self.masters)
+
+    @property
     def peak_clamped_Nm(self) -> list[float]:
         return self._cat("peak_clamped_Nm")
 

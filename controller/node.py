@@ -122,7 +122,7 @@ class CanMaster:
         self.max_torques_Nm = [max_torque_Nm] * n
         self.limit_source = [CLAMP_MASTER] * n
         self.clamped = [CLAMP_NONE] * n
-        self._clamped_any = False
+        self.clamped_any = False
         self.peak_clamped_Nm = [0.0] * n  # the largest |demanded torque| of a clamped cycle
         self.peak_clamped_s: list[float | None] = [None] * n
         self.statuswords = [0] * n  # statuswords received
@@ -255,16 +255,16 @@ class CanMaster:
     def _clamp(self, j: int, torque_Nm: float) -> None:
         """A clamped cycle of joint ``j`` (rare: off the common path of `clamp_torque`)."""
         self.clamped[j] = self.limit_source[j]
-        self._clamped_any = True
+        self.clamped_any = True
         if abs(torque_Nm) > self.peak_clamped_Nm[j]:
             self.peak_clamped_Nm[j] = abs(torque_Nm)
             self.peak_clamped_s[j] = self.now_s
 
     def write(self, torques_Nm: Sequence[float], controlwords: Sequence[int], timestamp: float) -> list[int]:
         """The command RPDO(s) of every joint; returns the raw per-mille torques actually sent."""
-        if self._clamped_any:  # the last write clamped: this one starts clean
+        if self.clamped_any:  # the last write clamped: this one starts clean
             self.clamped = [CLAMP_NONE] * len(self.nodes)
-            self._clamped_any = False
+            self.clamped_any = False
         raws = [self.clamp_torque(t, j) for j, t in enumerate(torques_Nm)]
         send = self._send
         for layout, cw, raw in zip(self._rpdo_out, controlwords, raws):

@@ -408,3 +408,22 @@ def test_canarm_control_refuses_300_Nm_on_1p5_Nm_drives_before_nmt_start(tmp_pat
     assert "enabled" not in kinds
     log = (tmp_path / "run" / "bus.log").read_text()
     assert not re.search(r" 000#01", log)  # no NMT start, to any node
+
+
+def test_the_correction_filter_comes_to_rest_after_the_last_clamp() -> None:
+    """After a clamp the filter runs until its response is below FILTER_REST, then it is
+    exactly zero and off: a run that stops being clamped goes back to the plain law."""
+    from controller.adaptive import FILTER_REST
+
+    law = _law("correct")
+    out = law.update(0.0, 0.001, JointState([0.1, 0.2], [0.3, -0.1]))
+    law.applied(out.effort, [out.effort[0] - 20.0, out.effort[1]], [1, 0])
+    assert law.filter_active
+    seen = 0.0
+    for k in range(1, 6000):
+        law.update(k * 0.001, 0.001, JointState([0.1, 0.2], [0.3, -0.1]))
+        seen = max(seen, abs(law.correction[0]))
+        if not law.filter_active:
+            break
+    assert seen > 1e-3 and not law.filter_active and law.correction == [0.0, 0.0]
+    assert 1.0 < k * 0.001 < 5.0 and FILTER_REST == 1e-12  # e^(-10 t) from ~0.1: about 2.8 s

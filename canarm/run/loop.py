@@ -339,7 +339,8 @@ class ControllerLoop:
             sent = m.torques_Nm(raws)
             self._last_torque = sent
             clamped = m.clamped
-            if self._applied is not None:
+            # the law hears of a clamp, and of the cycles after it while its history remembers one
+            if self._applied is not None and (m.clamped_any or self.ctl.clamp_history):
                 self._applied(out.effort, sent, clamped)
         else:
             sent = self._zeros
