@@ -427,3 +427,43 @@ def test_the_correction_filter_comes_to_rest_after_the_last_clamp() -> None:
             break
     assert seen > 1e-3 and not law.filter_active and law.correction == [0.0, 0.0]
     assert 1.0 < k * 0.001 < 5.0 and FILTER_REST == 1e-12  # e^(-10 t) from ~0.1: about 2.8 s
+
+
+def test_a_protocol_error_mid_run_is_one_line_exit_2_and_the_report(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A value the wire cannot carry, however it comes (here: a torque the scaling refuses at
+    cycle 500): no traceback, one line, exit 2, and the report of the run so far."""
+    from controller.node import CanMaster
+    from protocol.errors import ValueRangeError
+
+    calls = {"n": 0}
+    original = CanMaster.write
+
+    def write(self: CanMaster, *args: object, **kw: object) -> list[int]:
+        calls["n"] += 1
+        if calls["n"] == 500:
+            raise ValueRangeError("torque 300.0 Nm is 200000.0 permille of 1.5 Nm, outside i16 [-32768, 32767]")
+        return original(self, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(CanMaster, "write", write)
+    out = tmp_path / "run"
+    assert main(["run", "paper", "--duration", "2", "--no-plots", "-q", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("canarm: error: ValueRangeError: torque 300.0 Nm is ") and \
+        "Traceback" not in err, err
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "protocol_error" and 400 < rep["timing"]["cycles"] < 600
+
+
+def test_canarm_sim_turns_a_protocol_error_into_one_line(capsys: pytest.CaptureFixture,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import canarm.hil.command as hc
+    from protocol.errors import ValueRangeError
+
+    def refuse(*args: object, **kw: object) -> None:
+        raise ValueRangeError("statusword 70000 outside u16 [0, 65535]")
+
+    monkeypatch.setattr(hc, "build", refuse)
+    assert main(["sim", "paper", "--interface", "udp_multicast", "--channel", "239.74.163.9", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err == "canarm: error: statusword 70000 outside u16 [0, 65535]\n", err
