@@ -9,9 +9,22 @@ import os
 
 from setuptools.command.build_ext import build_ext
 
-#: Cython directives: the modules are compiled as the Python they are (annotations ignored,
-#: Python's own semantics for division, overflow and exceptions), not retyped.
+#: Cython directives of every hot module: Python's own semantics for division, overflow and
+#: exceptions.  The untyped ones are compiled as the Python they are (annotations ignored); the
+#: typed cycle (`canarm.compiled.TYPED_MODULES`) with its annotations as C types, so that its
+#: arithmetic is C arithmetic on doubles.
 DIRECTIVES = {"language_level": 3, "annotation_typing": False, "binding": True}
+TYPED_DIRECTIVES = {**DIRECTIVES, "annotation_typing": True}
+#: Without contraction the C compiler may not fuse a * b + c into one rounding (an FMA): the
+#: compiled doubles are then Python's, bit for bit, and the two builds write the same bytes.
+CFLAGS = ["-ffp-contract=off"]
+
+
+def _typed_modules() -> frozenset[str]:
+    # canarm.compiled imports nothing but importlib: safe at build time
+    from canarm.compiled import TYPED_MODULES
+
+    return frozenset(TYPED_MODULES)
 
 
 class BuildExt(build_ext):
@@ -30,10 +43,18 @@ class BuildExt(build_ext):
             return
         # .py -> .c, into the build directory; setuptools' own extension objects keep their
         # build state and get the C sources (cythonize returns new objects without it)
-        translated = {e.name: e.sources for e in cythonize(
-            self.extensions, compiler_directives=DIRECTIVES, quiet=True,
-            build_dir=os.path.join(self.build_temp, "cython"))}
+        typed = _typed_modules()
+        translated = {}
+        for directives, group in ((TYPED_DIRECTIVES, [e for e in self.extensions if e.name in typed]),
+                                  (DIRECTIVES, [e for e in self.extensions if e.name not in typed])):
+            if group:
+                translated.update({e.name: e.sources for e in cythonize(
+                    group, compiler_directives=directives, quiet=True,
+                    build_dir=os.path.join(self.build_temp, "cython"))})
+        if not self.parallel:  # the C files are large: one compiler per CPU
+            self.parallel = os.cpu_count() or 1
         for ext in self.extensions:
             ext.sources = translated[ext.name]
+            ext.extra_compile_args = [*ext.extra_compile_args, *CFLAGS]
             ext.optional = True  # a failed compile is a warning and the pure-Python module stays
         super().run()

@@ -43,6 +43,16 @@ HOT_MODULES: tuple[str, ...] = (
 )
 
 
+#: The typed cycle: hot modules written in Cython's pure-Python mode (``cython.cclass``, typed
+#: attributes and locals, ``cython.cfunc`` helpers on C doubles), compiled with
+#: ``annotation_typing`` on (`canarm._build`), so that their arithmetic is C's.  The same files run
+#: as plain Python (``dynamics._cython`` stands in for Cython where it is not installed).
+TYPED_MODULES: tuple[str, ...] = (
+    "dynamics.models",
+    "controller.trajectory",
+)
+
+
 def compiled_modules() -> list[str]:
     """The hot modules this process imports as compiled extensions."""
     out = []
@@ -57,7 +67,8 @@ def describe() -> str:
     """One line for reports: compiled, partly, or pure Python."""
     done = compiled_modules()
     if len(done) == len(HOT_MODULES):
-        return f"hot path compiled (Cython, {len(done)} modules)"
+        typed = sum(1 for m in done if m in TYPED_MODULES)
+        return f"hot path compiled (Cython, {len(done)} modules, {typed} of them typed)"
     if done:
         return f"hot path partly compiled ({len(done)} of {len(HOT_MODULES)} modules; the rest pure Python)"
     return "hot path pure Python (not compiled: an editable install, no C compiler, or CANARM_PURE_PYTHON)"

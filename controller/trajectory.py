@@ -6,6 +6,16 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
+try:
+    import cython
+except ModuleNotFoundError:  # interpreted, without Cython installed
+    from dynamics import _cython as cython  # type: ignore[no-redef]
+
+if cython.compiled:
+    from cython.cimports.libc.math import cos, sin
+else:
+    from math import cos, sin
+
 
 class Sine(NamedTuple):
     """One term ``amplitude * sin(omega t + phase)``."""
@@ -39,11 +49,12 @@ class SumOfSines:
     def n_joints(self) -> int:
         return len(self.offsets_rad)
 
-    def __call__(self, t_s: float) -> Desired:
+    @cython.locals(p=cython.double, v=cython.double, a=cython.double, amp=cython.double, w=cython.double,
+                   phase=cython.double, aw=cython.double, aww=cython.double, arg=cython.double, s=cython.double)
+    def __call__(self, t_s: cython.double) -> Desired:
         pos = []
         vel = []
         acc = []
-        sin, cos = math.sin, math.cos
         for offset, terms in zip(self.offsets_rad, self._coefficients):  # type: ignore[attr-defined]
             p = offset
             v = 0.0

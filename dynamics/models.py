@@ -11,11 +11,20 @@ times faster than numpy's per-call overhead, and the loop runs at 1 kHz and up.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
+try:
+    import cython
+except ModuleNotFoundError:  # interpreted, without Cython installed
+    from . import _cython as cython  # type: ignore[no-redef]
+
 from .linalg import Matrix, Vector, matvec, solve_spd
+
+if cython.compiled:
+    from cython.cimports.libc.math import cos, sin, tanh
+else:
+    from math import cos, sin, tanh
 
 
 class ArmModel(Protocol):
@@ -68,9 +77,67 @@ def generic_forward_dynamics(
     return solve_spd(model.mass_matrix(p, q), [t - x for t, x in zip(tau, b)])
 
 
-def sgn(x: float) -> float:
+@cython.ccall
+@cython.exceptval(check=False)
+def sgn(x: cython.double) -> cython.double:
     """The signum of the paper's Coulomb term: -1, 0 or +1."""
     return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0
+
+
+@cython.cclass
+class _Arm2:
+    """The constants of one `TwoLinkArm.rk4` call: the true parameters, the geometry's
+    products and the torques (C doubles when compiled)."""
+
+    ws: cython.double
+    h_: cython.double
+    m22: cython.double
+    m11_0: cython.double
+    h2: cython.double
+    m2l2g: cython.double
+    m1m2l1g: cython.double
+    k1: cython.double
+    v1: cython.double
+    k2: cython.double
+    v2: cython.double
+    t1: cython.double
+    t2: cython.double
+
+    def __init__(self, ws: cython.double, h_: cython.double, m22: cython.double, m11_0: cython.double,
+                 h2: cython.double, m2l2g: cython.double, m1m2l1g: cython.double, k1: cython.double,
+                 v1: cython.double, k2: cython.double, v2: cython.double, t1: cython.double,
+                 t2: cython.double) -> None:
+        self.ws, self.h_, self.m22, self.m11_0, self.h2 = ws, h_, m22, m11_0, h2
+        self.m2l2g, self.m1m2l1g, self.k1, self.v1, self.k2, self.v2 = m2l2g, m1m2l1g, k1, v1, k2, v2
+        self.t1, self.t2 = t1, t2
+
+
+@cython.cfunc
+@cython.inline
+def _acc(c: _Arm2, q1: cython.double, q2: cython.double, qd1: cython.double,
+         qd2: cython.double) -> tuple[cython.double, cython.double]:
+    """qdd of `TwoLinkArm.forward_dynamics` with the constants of ``c``, operation for operation."""
+    s2: cython.double = sin(q2)
+    c2: cython.double = cos(q2)
+    m22: cython.double = c.m22
+    m12: cython.double = m22 + c.h_ * c2
+    m11: cython.double = c.m11_0 + c.h2 * c2
+    ws: cython.double = c.ws
+    f1: cython.double
+    f2: cython.double
+    if ws > 0.0:
+        f1 = tanh(qd1 / ws)
+        f2 = tanh(qd2 / ws)
+    else:
+        f1 = 1.0 if qd1 > 0.0 else -1.0 if qd1 < 0.0 else 0.0
+        f2 = 1.0 if qd2 > 0.0 else -1.0 if qd2 < 0.0 else 0.0
+    g12: cython.double = c.m2l2g * sin(q1 + q2)
+    h_: cython.double = c.h_
+    r1: cython.double = c.t1 - (c.m1m2l1g * sin(q1) + g12 - h_ * s2 * (qd2 * qd2 + 2.0 * qd1 * qd2)
+                                + c.k1 * f1 + c.v1 * qd1)
+    r2: cython.double = c.t2 - (h_ * s2 * qd1 * qd1 + g12 + c.k2 * f2 + c.v2 * qd2)
+    det: cython.double = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 @dataclass(frozen=True)
@@ -91,15 +158,17 @@ class TwoLinkArm:
     parameter_names = ("m1", "m2", "k1", "v1", "k2", "v2")
     positive_parameters = ("m1", "m2")
 
+    @cython.locals(m1=cython.double, m2=cython.double, l1=cython.double, l2=cython.double, c2=cython.double, m22=cython.double, m12=cython.double, m11=cython.double)
     def mass_matrix(self, p: Sequence[float], q: Sequence[float]) -> Matrix:
         m1, m2 = p[0], p[1]
         l1, l2 = self.l1_m, self.l2_m
-        c2 = math.cos(q[1])
+        c2 = cos(q[1])
         m22 = m2 * l2 * l2
         m12 = m22 + m2 * l1 * l2 * c2
         m11 = (m1 + m2) * l1 * l1 + m22 + 2.0 * m2 * l1 * l2 * c2
         return ((m11, m12), (m12, m22))
 
+    @cython.locals(m1=cython.double, m2=cython.double, k1=cython.double, v1=cython.double, k2=cython.double, v2=cython.double, l1=cython.double, l2=cython.double, g=cython.double, q1=cython.double, q2=cython.double, qd1=cython.double, qd2=cython.double, s1=cython.double, s2=cython.double, s12=cython.double, l1l2s2=cython.double, g12=cython.double, f1=cython.double, f2=cython.double, b1=cython.double, b2=cython.double)
     def bias(
         self, p: Sequence[float], q: Sequence[float], qd: Sequence[float], coulomb_smoothing_radps: float = 0.0
     ) -> Vector:
@@ -112,14 +181,14 @@ class TwoLinkArm:
         l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
         q1, q2 = q
         qd1, qd2 = qd
-        s1 = math.sin(q1)
-        s2 = math.sin(q2)
-        s12 = math.sin(q1 + q2)
+        s1 = sin(q1)
+        s2 = sin(q2)
+        s12 = sin(q1 + q2)
         l1l2s2 = l1 * l2 * s2
         g12 = l2 * g * s12
         if coulomb_smoothing_radps > 0.0:
-            f1 = math.tanh(qd1 / coulomb_smoothing_radps)
-            f2 = math.tanh(qd2 / coulomb_smoothing_radps)
+            f1 = tanh(qd1 / coulomb_smoothing_radps)
+            f2 = tanh(qd2 / coulomb_smoothing_radps)
         else:
             f1 = sgn(qd1)
             f2 = sgn(qd2)
@@ -132,6 +201,7 @@ class TwoLinkArm:
         b2 = m2 * (l1l2s2 * qd1 * qd1 + g12) + k2 * f2 + v2 * qd2
         return (b1, b2)
 
+    @cython.locals(m1=cython.double, m2=cython.double, k1=cython.double, v1=cython.double, k2=cython.double, v2=cython.double, l1=cython.double, l2=cython.double, g=cython.double, q1=cython.double, q2=cython.double, qd1=cython.double, qd2=cython.double, s1=cython.double, s2=cython.double, c2=cython.double, s12=cython.double, h=cython.double, m22=cython.double, m12=cython.double, m11=cython.double, f1=cython.double, f2=cython.double, g12=cython.double, r1=cython.double, r2=cython.double, det=cython.double)
     def forward_dynamics(
         self, p: Sequence[float], q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
         coulomb_smoothing_radps: float = 0.0,
@@ -143,17 +213,17 @@ class TwoLinkArm:
         l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
         q1, q2 = q
         qd1, qd2 = qd
-        s1 = math.sin(q1)
-        s2 = math.sin(q2)
-        c2 = math.cos(q2)
-        s12 = math.sin(q1 + q2)
+        s1 = sin(q1)
+        s2 = sin(q2)
+        c2 = cos(q2)
+        s12 = sin(q1 + q2)
         h = m2 * l1 * l2
         m22 = m2 * l2 * l2
         m12 = m22 + h * c2
         m11 = (m1 + m2) * l1 * l1 + m22 + 2.0 * h * c2
         if coulomb_smoothing_radps > 0.0:
-            f1 = math.tanh(qd1 / coulomb_smoothing_radps)
-            f2 = math.tanh(qd2 / coulomb_smoothing_radps)
+            f1 = tanh(qd1 / coulomb_smoothing_radps)
+            f2 = tanh(qd2 / coulomb_smoothing_radps)
         else:
             f1 = sgn(qd1)
             f2 = sgn(qd2)
@@ -164,61 +234,65 @@ class TwoLinkArm:
         return ((m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
 
     def rk4(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
-            n: int, h: float, coulomb_smoothing_radps: float = 0.0) -> tuple[list[float], list[float]]:
+            n: cython.Py_ssize_t, h: cython.double,
+            coulomb_smoothing_radps: cython.double = 0.0) -> tuple[list[float], list[float]]:
         """``n`` classical RK4 steps of length ``h`` of qdd = `forward_dynamics` under constant
         ``tau``: the plant's integrator with the model fused in.  The stages and the algebra are
         those of ``firmware_sim.plant._rk4`` and `forward_dynamics`, operation for operation (a
         test checks bit equality); only the calls, tuples and attribute reads between them are
-        gone, which were most of a lockstep cycle's physics."""
-        m1, m2, k1, v1, k2, v2 = p
-        l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
-        t1, t2 = tau
-        ws = coulomb_smoothing_radps
-        sin, cos, tanh = math.sin, math.cos, math.tanh
-        h_ = m2 * l1 * l2
-        m22 = m2 * l2 * l2
-        m1m2 = m1 + m2
+        gone, which were most of a lockstep cycle's physics.  Compiled, it is C arithmetic on
+        doubles (`_acc` a C function); interpreted, the same statements."""
+        m1: cython.double = p[0]
+        m2: cython.double = p[1]
+        k1: cython.double = p[2]
+        v1: cython.double = p[3]
+        k2: cython.double = p[4]
+        v2: cython.double = p[5]
+        l1: cython.double = self.l1_m
+        l2: cython.double = self.l2_m
+        g: cython.double = self.g_mps2
+        t1: cython.double = tau[0]
+        t2: cython.double = tau[1]
+        h_: cython.double = m2 * l1 * l2
+        m22: cython.double = m2 * l2 * l2
+        m1m2: cython.double = m1 + m2
         # left-to-right prefixes of forward_dynamics' products, computed once: the same floats
-        m11_0 = m1m2 * l1 * l1 + m22
-        h2 = 2.0 * h_
-        m2l2g = m2 * l2 * g
-        m1m2l1g = m1m2 * l1 * g
-
-        def acc(q1: float, q2: float, qd1: float, qd2: float) -> tuple[float, float]:
-            s2 = sin(q2)
-            c2 = cos(q2)
-            m12 = m22 + h_ * c2
-            m11 = m11_0 + h2 * c2
-            if ws > 0.0:
-                f1 = tanh(qd1 / ws)
-                f2 = tanh(qd2 / ws)
-            else:
-                f1 = 1.0 if qd1 > 0.0 else -1.0 if qd1 < 0.0 else 0.0
-                f2 = 1.0 if qd2 > 0.0 else -1.0 if qd2 < 0.0 else 0.0
-            g12 = m2l2g * sin(q1 + q2)
-            r1 = t1 - (m1m2l1g * sin(q1) + g12 - h_ * s2 * (qd2 * qd2 + 2.0 * qd1 * qd2) + k1 * f1 + v1 * qd1)
-            r2 = t2 - (h_ * s2 * qd1 * qd1 + g12 + k2 * f2 + v2 * qd2)
-            det = m11 * m22 - m12 * m12
-            return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
-
-        x1, x2 = q
-        u1, u2 = qd
-        half = 0.5 * h
-        sixth = h / 6.0
-        for _ in range(n):
-            a1, b1 = acc(x1, x2, u1, u2)
-            p1, p2, w1, w2 = x1 + half * u1, x2 + half * u2, u1 + half * a1, u2 + half * b1
-            a2, b2 = acc(p1, p2, w1, w2)
-            r1, r2, y1, y2 = x1 + half * w1, x2 + half * w2, u1 + half * a2, u2 + half * b2
-            a3, b3 = acc(r1, r2, y1, y2)
-            s1, s2, z1, z2 = x1 + h * y1, x2 + h * y2, u1 + h * a3, u2 + h * b3
-            a4, b4 = acc(s1, s2, z1, z2)
+        m11_0: cython.double = m1m2 * l1 * l1 + m22
+        h2: cython.double = 2.0 * h_
+        m2l2g: cython.double = m2 * l2 * g
+        m1m2l1g: cython.double = m1m2 * l1 * g
+        c = _Arm2(coulomb_smoothing_radps, h_, m22, m11_0, h2, m2l2g, m1m2l1g, k1, v1, k2, v2, t1, t2)
+        x1: cython.double = q[0]
+        x2: cython.double = q[1]
+        u1: cython.double = qd[0]
+        u2: cython.double = qd[1]
+        half: cython.double = 0.5 * h
+        sixth: cython.double = h / 6.0
+        i: cython.Py_ssize_t
+        for i in range(n):
+            a1, b1 = _acc(c, x1, x2, u1, u2)
+            p1: cython.double = x1 + half * u1
+            p2: cython.double = x2 + half * u2
+            w1: cython.double = u1 + half * a1
+            w2: cython.double = u2 + half * b1
+            a2, b2 = _acc(c, p1, p2, w1, w2)
+            r1: cython.double = x1 + half * w1
+            r2: cython.double = x2 + half * w2
+            y1: cython.double = u1 + half * a2
+            y2: cython.double = u2 + half * b2
+            a3, b3 = _acc(c, r1, r2, y1, y2)
+            s1: cython.double = x1 + h * y1
+            s2: cython.double = x2 + h * y2
+            z1: cython.double = u1 + h * a3
+            z2: cython.double = u2 + h * b3
+            a4, b4 = _acc(c, s1, s2, z1, z2)
             x1 += sixth * (u1 + 2.0 * (w1 + y1) + z1)
             x2 += sixth * (u2 + 2.0 * (w2 + y2) + z2)
             u1 += sixth * (a1 + 2.0 * (a2 + a3) + a4)
             u2 += sixth * (b1 + 2.0 * (b2 + b3) + b4)
         return [x1, x2], [u1, u2]
 
+    @cython.locals(m1=cython.double, m2=cython.double, k1=cython.double, v1=cython.double, k2=cython.double, v2=cython.double, l1=cython.double, l2=cython.double, g=cython.double, q1=cython.double, q2=cython.double, qd1=cython.double, qd2=cython.double, a1=cython.double, a2=cython.double, s1=cython.double, s2=cython.double, c2=cython.double, s12=cython.double, l1l2c2=cython.double, l1l2s2=cython.double, l2sq=cython.double, g12=cython.double, w12=cython.double, w22=cython.double)
     def inverse_dynamics(self, p: Sequence[float], q: Sequence[float], qd: Sequence[float],
                          qdd: Sequence[float]) -> Vector:
         """tau = M qdd + Q = W p in closed form: the control law (3) evaluates it every cycle
@@ -228,10 +302,10 @@ class TwoLinkArm:
         q1, q2 = q
         qd1, qd2 = qd
         a1, a2 = qdd
-        s1 = math.sin(q1)
-        s2 = math.sin(q2)
-        c2 = math.cos(q2)
-        s12 = math.sin(q1 + q2)
+        s1 = sin(q1)
+        s2 = sin(q2)
+        c2 = cos(q2)
+        s12 = sin(q1 + q2)
         l1l2c2 = l1 * l2 * c2
         l1l2s2 = l1 * l2 * s2
         l2sq = l2 * l2
@@ -242,16 +316,17 @@ class TwoLinkArm:
         return [m1 * (l1 * l1 * a1 + l1 * g * s1) + m2 * w12 + k1 * sgn(qd1) + v1 * qd1,
                 m2 * w22 + k2 * sgn(qd2) + v2 * qd2]
 
+    @cython.locals(l1=cython.double, l2=cython.double, g=cython.double, q1=cython.double, q2=cython.double, qd1=cython.double, qd2=cython.double, a1=cython.double, a2=cython.double, s1=cython.double, s2=cython.double, c2=cython.double, s12=cython.double, l1l2c2=cython.double, l1l2s2=cython.double, l2sq=cython.double, w11=cython.double, w12=cython.double, w22=cython.double)
     def regressor(self, q: Sequence[float], qd: Sequence[float], qdd: Sequence[float]) -> Matrix:
         """W(theta, theta_dot, theta_ddot) of (43)-(44), so that tau = W p."""
         l1, l2, g = self.l1_m, self.l2_m, self.g_mps2
         q1, q2 = q
         qd1, qd2 = qd
         a1, a2 = qdd
-        s1 = math.sin(q1)
-        s2 = math.sin(q2)
-        c2 = math.cos(q2)
-        s12 = math.sin(q1 + q2)
+        s1 = sin(q1)
+        s2 = sin(q2)
+        c2 = cos(q2)
+        s12 = sin(q1 + q2)
         l1l2c2 = l1 * l2 * c2
         l1l2s2 = l1 * l2 * s2
         l2sq = l2 * l2
