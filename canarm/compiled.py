@@ -48,6 +48,7 @@ HOT_MODULES: tuple[str, ...] = (
 #: ``annotation_typing`` on (`canarm._build`), so that their arithmetic is C's.  The same files run
 #: as plain Python (``dynamics._cython`` stands in for Cython where it is not installed).
 TYPED_MODULES: tuple[str, ...] = (
+    "canarm.run.lockbus",
     "dynamics.models",
     "controller.trajectory",
 )

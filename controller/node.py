@@ -73,6 +73,10 @@ class CanMaster:
         channel_name: str | None = None,
     ) -> None:
         self.bus = bus
+        # A bus that takes frames as (id, bytes, time) and holds what it received in an inbox
+        # (canarm.run.lockbus, both sides in one thread): no message object per frame.
+        self._send_raw = getattr(bus, "send_raw", None)
+        self._inbox = getattr(bus, "inbox", None) if self._send_raw is not None else None
         self.nodes = list(nodes)
         self.scaling = scaling
         self.max_torque_Nm = max_torque_Nm
@@ -209,17 +213,39 @@ class CanMaster:
         self.scaling = self.scalings[0]
         self.max_torque_Nm = self.max_torques_Nm[0]
 
+    @property
+    def listener(self) -> can.Listener | None:
+        """Where every frame sent and received goes (bus.log): a python-can Listener; one with
+        ``log(t, id, data, is_rx, channel)`` (`canarm.run.buslog.BusLog`) gets the frames of a
+        raw bus that way, without a message object."""
+        return self._listener
+
+    @listener.setter
+    def listener(self, listener: can.Listener | None) -> None:
+        self._listener = listener
+        self._log_raw = getattr(listener, "log", None) if self._send_raw is not None else None
+
     # ------------------------------------------------------------------ sending
     def _send(self, kind: str, arbitration_id: int, data: bytes, timestamp: float) -> None:
-        msg = Frame.standard(arbitration_id, data, timestamp, self.channel_name)
-        self.bus.send(msg)
+        raw = self._send_raw
+        if raw is not None:
+            raw(arbitration_id, data, timestamp, self.channel_name)
+            msg = None
+        else:
+            msg = Frame.standard(arbitration_id, data, timestamp, self.channel_name)
+            self.bus.send(msg)
         if self.foreign.loopback:
             self.foreign.sent(arbitration_id, data)
         self.sent += 1
         key = (kind, len(data))
         self._tx[key] = self._tx.get(key, 0) + 1
-        if self.listener is not None:
-            self.listener.on_message_received(msg)
+        if self._listener is not None:
+            if msg is None:
+                if self._log_raw is not None:
+                    self._log_raw(timestamp, arbitration_id, data, False, self.channel_name)
+                    return
+                msg = Frame.standard(arbitration_id, data, timestamp, self.channel_name)
+            self._listener.on_message_received(msg)
 
     def send_sync(self, timestamp: float) -> int:
         """Start a cycle: SYNC with the next counter (1…240), and the master's heartbeat when it
@@ -304,15 +330,19 @@ class CanMaster:
 
     # ------------------------------------------------------------------ receiving
     def handle(self, msg: can.Message) -> None:
-        cid = msg.arbitration_id
+        """One received frame."""
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
             self._not_canopen(msg)
             return
+        self._receive(msg.arbitration_id, msg.data, msg.timestamp, msg.channel, msg)
+
+    def _receive(self, cid: int, data: bytes, timestamp: float, channel: object, msg: can.Message | None) -> None:
+        """A received frame that is not an error frame: ``msg`` itself, or (id, data, time) from a
+        raw bus's inbox (``msg`` None; ``channel`` the sender's)."""
         entry = self._tpdo_in.get(cid)
         try:
             if entry is not None:
                 j, kind, length, unpack, pos_i, vel_i, sw_i, tq_i, err_i, mode_i = entry
-                data = msg.data
                 if len(data) != length:
                     raise FrameLengthError(f"{kind} of node {self.nodes[j]}: expected {length} data bytes, "
                                               f"got {len(data)}")
@@ -337,11 +367,11 @@ class CanMaster:
             elif cid in self._joint_of_sdo:
                 j = self._joint_of_sdo[cid]
                 if self.sdo_listening[j]:  # an answer nobody waits for is only counted
-                    self.sdo_inbox[j].append(bytes(msg.data))
+                    self.sdo_inbox[j].append(bytes(data))
                 kind = "SDO"
             elif cid in self._joint_of_heartbeat:
                 j = self._joint_of_heartbeat[cid]
-                hb = decode_heartbeat(self.nodes[j], msg.data)
+                hb = decode_heartbeat(self.nodes[j], data)
                 self.heartbeat_s[j] = self.now_s
                 if self.nmt_states[j] is _NMT_OPERATIONAL and hb.state in _NOT_OPERATIONAL:
                     # left operational by itself (0x1029 error behaviour) or by another's NMT:
@@ -354,10 +384,10 @@ class CanMaster:
                 kind = "HEARTBEAT"
             elif cid in self._joint_of_emcy:
                 j = self._joint_of_emcy[cid]
-                self.emcy.append((self.now_s, j, decode_emcy(self.nodes[j], msg.data)))
+                self.emcy.append((self.now_s, j, decode_emcy(self.nodes[j], data)))
                 kind = "EMCY"
             elif cid in self.foreign.own_ids:
-                if not self.foreign.received(cid, msg.data):
+                if not self.foreign.received(cid, data):
                     return  # our own frame, looped back: neither counted nor logged again
                 kind = "foreign"
             else:
@@ -366,13 +396,20 @@ class CanMaster:
             # Counted and kept out of the loop; the drive-safety work turns it into events.
             self.rx_errors[type(exc).__name__] += 1
             kind = "invalid"
-        key = (kind, len(msg.data))
+        key = (kind, len(data))
         self._rx[key] = self._rx.get(key, 0) + 1
-        if self.listener is not None:
+        if self._listener is not None:
             if self.channel_name is not None:
-                msg.channel = self.channel_name
-            msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
-            self.listener.on_message_received(msg)
+                channel = self.channel_name
+            if msg is None:
+                if self._log_raw is not None:
+                    self._log_raw(timestamp, cid, data, True, channel)
+                    return
+                msg = Frame.standard(cid, data, timestamp, channel, True)
+            else:
+                msg.channel = channel
+                msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
+            self._listener.on_message_received(msg)
 
     def _not_canopen(self, msg: can.Message) -> None:
         """An error frame, or a frame no CANopen service uses: CANopen is 11-bit with data
@@ -409,6 +446,9 @@ class CanMaster:
     def poll(self, timeout_s: float = 0.0, count: int | None = None) -> int:
         """Handle every frame already received (waiting up to ``timeout_s`` for the first), or
         exactly ``count`` frames when the caller knows how many are waiting (lockstep)."""
+        inbox = self._inbox
+        if inbox is not None:  # a raw bus: its inbox read in place
+            return self._poll_inbox(inbox, count)
         n = 0
         recv = self.bus.recv
         handle = self.handle
@@ -423,6 +463,25 @@ class CanMaster:
             n += 1
             msg = recv(0.0)
         return n
+
+    def _poll_inbox(self, inbox: "Inbox", count: int | None) -> int:  # noqa: F821 - canarm.run.lockbus
+        head, tail = inbox.head, inbox.tail
+        if count is not None and count < tail - head:
+            tail = head + count
+        ts, ids, datas, channels, frames = inbox.t, inbox.ids, inbox.data, inbox.channels, inbox.frames
+        receive = self._receive
+        for i in range(head, tail):
+            msg = frames[i]
+            if msg is None:
+                receive(ids[i], datas[i], ts[i], channels[i], None)
+            else:
+                frames[i] = None
+                self.handle(msg)
+        if tail == inbox.tail:
+            inbox.clear()
+        else:
+            inbox.head = tail
+        return tail - head
 
     def read(self) -> JointState:
         """The latest feedback, in rad and rad/s."""
