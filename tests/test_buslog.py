@@ -56,3 +56,22 @@ def test_the_fast_path_is_taken_and_right_for_canarm_frames() -> None:
     ref, ours = _both(frames)
     assert ours == ref == ("(0.002000) canarm 080#01 T\n(0.003000) canarm 181#0001020304050607 R\n"
                            "(0.002000) canarm 201#0F00E803 T\n")
+
+
+@given(st.lists(_frames, max_size=30), st.lists(st.booleans(), min_size=30, max_size=30), st.frozensets(st.integers(0, 30)))
+def test_frames_logged_without_a_message_write_the_same_bytes(frames: list[can.Message], raw: list[bool],
+                                                               flush_at: frozenset[int]) -> None:
+    """`BusLog.log` (time, id, data, is_rx, channel) of a classical 11-bit frame, mixed with
+    messages in any order and flushed anywhere: python-can's bytes for the same messages."""
+    a, b = io.StringIO(), io.StringIO()
+    ref, ours = can.CanutilsLogWriter(a, channel="canarm"), BusLog(b, channel="canarm")
+    for i, (m, as_raw) in enumerate(zip(frames, raw)):
+        ref.on_message_received(m)
+        if as_raw and not (m.is_error_frame or m.is_extended_id or m.is_remote_frame or m.is_fd):
+            ours.log(m.timestamp, m.arbitration_id, bytes(m.data), m.is_rx, m.channel)
+        else:
+            ours.on_message_received(m)
+        if i in flush_at:
+            ours.flush()
+    ours.flush()
+    assert b.getvalue() == a.getvalue()

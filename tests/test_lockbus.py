@@ -114,3 +114,56 @@ def test_closes():
     result.assert_outcomes(passed=2, errors=1)
     result.stdout.fnmatch_lines(["*left 1 canarm LockstepBus(es) open*"])
     assert "t-leak" not in lockbus._CHANNELS
+
+
+def test_raw_frames_and_messages_reach_the_other_side_in_the_order_sent() -> None:
+    """send_raw puts (time, id, bytes) into the receiver's inbox, send a message: both wait
+    there in order, and recv builds a message for a raw entry with the sender's channel."""
+    a, b = _pair("t-raw")
+    try:
+        msg = Frame.standard(0x181, b"\x01\x02", 0.002, "ctrl")
+        a.send_raw(0x080, b"\x07", 0.001, "ctrl")
+        a.send(msg)
+        a.send_raw(0x201, b"\x0f\x00\x10\x00", 0.003, "ctrl")
+        inbox = b.inbox
+        assert len(inbox) == 3 and inbox.frames[inbox.head + 1] is msg
+        got = [b.recv(0.0) for _ in range(3)]
+        assert b.recv(0.0) is None and len(inbox) == 0
+        assert [(m.arbitration_id, bytes(m.data), m.timestamp, m.channel) for m in got] == [
+            (0x080, b"\x07", 0.001, "ctrl"), (0x181, b"\x01\x02", 0.002, "ctrl"), (0x201, b"\x0f\x00\x10\x00", 0.003, "ctrl")]
+        assert got[1] is msg and not any(m.is_rx for m in got)
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_an_inbox_grows_and_keeps_its_order() -> None:
+    """More frames than the preallocated storage, read partly in between: none lost, none reordered."""
+    a, b = _pair("t-grow")
+    try:
+        sent = []
+        for i in range(300):
+            a.send_raw(0x100 + i % 0x80, bytes([i % 256]), i * 1e-3)
+            sent.append((0x100 + i % 0x80, bytes([i % 256])))
+            if i % 97 == 0:
+                b.recv(0.0)
+                sent.pop(0)
+        got = []
+        while (m := b.recv(0.0)) is not None:
+            got.append((m.arbitration_id, bytes(m.data)))
+        assert got == sent
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_raw_frames_to_more_than_two_buses_take_the_general_path() -> None:
+    a, b, c = (LockstepBus(channel="t-raw3") for _ in range(3))
+    try:
+        a.send_raw(0x080, b"\x01", 0.5, "x")
+        for bus in (b, c):
+            m = bus.recv(0.0)
+            assert (m.arbitration_id, bytes(m.data), m.timestamp, m.is_rx) == (0x080, b"\x01", 0.5, True)
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()
