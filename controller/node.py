@@ -334,11 +334,12 @@ class CanMaster:
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
             self._not_canopen(msg)
             return
-        self._receive(msg.arbitration_id, msg.data, msg.timestamp, msg.channel, msg)
+        self._receive(msg.arbitration_id, msg.data, 0.0, None, msg)
 
     def _receive(self, cid: int, data: bytes, timestamp: float, channel: object, msg: can.Message | None) -> None:
-        """A received frame that is not an error frame: ``msg`` itself, or (id, data, time) from a
-        raw bus's inbox (``msg`` None; ``channel`` the sender's)."""
+        """A received frame that is not an error frame: ``msg`` itself (``timestamp`` and
+        ``channel`` unused), or (id, data, time) from a raw bus's inbox (``msg`` None;
+        ``channel`` the sender's)."""
         entry = self._tpdo_in.get(cid)
         try:
             if entry is not None:
@@ -399,15 +400,16 @@ class CanMaster:
         key = (kind, len(data))
         self._rx[key] = self._rx.get(key, 0) + 1
         if self._listener is not None:
-            if self.channel_name is not None:
-                channel = self.channel_name
             if msg is None:
+                if self.channel_name is not None:
+                    channel = self.channel_name
                 if self._log_raw is not None:
                     self._log_raw(timestamp, cid, data, True, channel)
                     return
                 msg = Frame.standard(cid, data, timestamp, channel, True)
             else:
-                msg.channel = channel
+                if self.channel_name is not None:
+                    msg.channel = self.channel_name
                 msg.is_rx = True  # a lockstep bus hands over the sender's frame as it was sent
             self._listener.on_message_received(msg)
 
