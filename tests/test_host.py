@@ -322,6 +322,13 @@ def test_strict_faults_on_a_20_ms_stall_and_record_gives_a_verdict(tmp_path: Pat
     assert t["command_latency_us"]["n"] > 0 and t["update_us"]["n"] > 0
     # the command is out before the cycle is done, and the law is part of it
     assert t["update_us"]["p50"] <= t["command_latency_us"]["p50"] <= t["compute_us"]["p50"]
+    # the interface's send calls: every cycle sends (its SYNC at least); the command latency is
+    # the interface's part (its RPDOs' sends) plus canarm's own, cycle by cycle
+    assert t["send_us"]["n"] == t["bus_cycles"] and t["send_us"]["p50"] > 0
+    assert t["command_send_us"]["n"] == t["command_own_us"]["n"] == t["command_latency_us"]["n"]
+    assert 0 < t["command_send_us"]["p50"] < t["command_latency_us"]["p50"]
+    assert t["command_own_us"]["max"] <= t["command_latency_us"]["max"]
+    assert "canarm's own part" in printed
 
 
 def test_check_host_judges_the_floors_alone(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -133,6 +133,10 @@ class ControlRecords:
     # time waiting on a run queue so far (schedstat), read after each SYNC: the loop thread's,
     # plus the drives' thread's when they run in this process
     runq_ns: array = field(default_factory=lambda: array("q"))
+    # ns inside the interface's send calls this cycle (SYNC, RPDOs, anything else sent), and the
+    # part of it in the command path (the RPDOs' sends, within command_ns)
+    send_ns: array = field(default_factory=lambda: array("q"))
+    command_send_ns: array = field(default_factory=lambda: array("q"))
 
 
 @dataclass
@@ -415,6 +419,7 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             epoch = wall()
             c += 1
             t_bus = (wake - t0) / 1e9
+            out.send_ns = out.command_send_ns = 0
             loop.sync(t_bus)
             t_synced = mono()
             if runq_fd >= 0:  # (while the feedback is on its way)
@@ -452,6 +457,7 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             rec.compute_ns.append(done - t_fb if ok else -1)
             t_cmd = out.t_cmd
             command_ns.append(t_cmd - t_fb if ok and t_cmd > t_fb else -1)
+            rec.command_send_ns.append(out.command_send_ns if ok and t_cmd > t_fb else -1)
             prev_wake = wake
             out.flush()
             # Whatever else came (TPDO2, heartbeats, our own frames looped back) is handled now,
@@ -464,6 +470,7 @@ def _hil(run: ControlRun, loop: ControllerLoop, rx: BusSet, stop: Callable[[], b
             law = out.law_ns
             sent = t_cmd if t_cmd > t_waited else t_waited + law
             phases.extend((t_waited - t_synced, law, t_synced - wake + sent - t_waited - law, mono() - sent))
+            rec.send_ns.append(out.send_ns)
             if c & 255 == 0:
                 check_peer()
     except NotPositiveDefiniteError as exc:

@@ -1,7 +1,9 @@
 """What the real-time loop does around the command path, so that the path itself stays short:
 frames for bus.log are kept as they are during the cycle and formatted after the RPDO1s are
 out; bus.log and trace.csv reach their files from a background thread (`BackgroundFile`); and
-the command path is timed (``t_cmd``: the last RPDO1 sent; ``update_ns``: the law alone)."""
+the command path is timed (``t_cmd``: the last RPDO1 sent; ``update_ns``: the law alone;
+``send_ns``: the time inside the interface's ``send`` calls, ``command_send_ns`` the part of it
+inside the command path, i.e. the RPDOs' sends)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,30 @@ class _Buffer:
 
     def __init__(self, frames: list[Any]) -> None:
         self.on_message_received = frames.append
+
+
+class _TimedSend:
+    """A master's bus whose ``send`` is timed into the `LoopOutputs`; everything else is the bus's."""
+
+    def __init__(self, bus: Any, out: "LoopOutputs") -> None:
+        self._bus = bus
+        self._base_send = bus.send
+        self._out = out
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        mono = time.monotonic_ns
+        t = mono()
+        try:
+            self._base_send(msg, timeout)
+        finally:
+            dt = mono() - t
+            out = self._out
+            out.send_ns += dt
+            if out.in_command:
+                out.command_send_ns += dt
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
 
 
 class LoopOutputs:
@@ -38,12 +64,22 @@ class LoopOutputs:
                 owner.file = bg
         self.t_cmd = 0
         self.law_ns = 0  # update() this cycle (the loop resets it)
+        self.send_ns = 0  # inside the interface's send this cycle (the loop resets it)
+        self.command_send_ns = 0  # ... of which in the command path (the RPDOs)
+        self.in_command = False
         mono = time.monotonic_ns
         base_write = self._base_write = master.write
         base_update = self._base_update = loop.ctl.update
+        self._masters = list(getattr(master, "masters", [master]))
+        for m in self._masters:
+            m.bus = _TimedSend(m.bus, self)
 
         def write(*args: Any, **kwargs: Any) -> list[int]:
-            raws = base_write(*args, **kwargs)
+            self.in_command = True
+            try:
+                raws = base_write(*args, **kwargs)
+            finally:
+                self.in_command = False
             self.t_cmd = mono()
             return raws
 
@@ -75,6 +111,9 @@ class LoopOutputs:
         master = self.loop.master
         master.listener = self.log
         master.write = self._base_write
+        for m in self._masters:
+            if isinstance(m.bus, _TimedSend):
+                m.bus = m.bus._bus
         self.loop.ctl.update = self._base_update
         for owner, bg in self._background:
             owner.file = bg.file

@@ -74,8 +74,15 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
     rtt_cycle = rtt[answered].max(axis=1) if answered.any() else np.empty(0, dtype=np.int64)
     comp = np.frombuffer(rec.compute_ns, dtype=np.int64)
     comp = comp[comp >= 0]
-    cmd = np.frombuffer(rec.command_ns, dtype=np.int64)
-    cmd = cmd[cmd >= 0]
+    cmd_all = np.frombuffer(rec.command_ns, dtype=np.int64)
+    cmd = cmd_all[cmd_all >= 0]
+    send = np.frombuffer(rec.send_ns, dtype=np.int64)
+    cmd_send = np.frombuffer(rec.command_send_ns, dtype=np.int64)
+    if cmd_send.size == cmd_all.size:  # canarm's own part of each command latency: less its sends
+        own = cmd_all - cmd_send
+        own, cmd_send = own[cmd_all >= 0], cmd_send[cmd_all >= 0]
+    else:
+        own = cmd_send = np.empty(0, dtype=np.int64)
     upd = np.frombuffer(rec.update_ns, dtype=np.int64)
     fresh = np.frombuffer(rec.fresh, dtype=np.int8).astype(bool)
     bus_cycles = int(wake.size)
@@ -125,6 +132,11 @@ def timing_section(run: ControlRun, t: Timing, sim: Mapping[str, Any] | None,
         "period_error_us": pe,
         "compute_us": stats_us(comp),
         "command_latency_us": cl,
+        # the time inside the interface's send calls, per cycle (SYNC, RPDOs, anything else), and
+        # the command latency split into the interface's part (its RPDOs' sends) and canarm's own
+        "send_us": stats_us(send),
+        "command_send_us": stats_us(cmd_send),
+        "command_own_us": stats_us(own),
         "update_us": up,
         "rtt_us": rt,
         "rtt_cycles": int(rtt_cycle.size),
@@ -244,6 +256,9 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         f"echo floor p99 {_f(fl['echo_rtt_us']['p99'])} -> {_ratio(r['rtt_p99_over_echo_floor_p99'])}",
         f"command latency, last TPDO1 in -> last RPDO1 out (us): median {_f(cl['p50'])}  p99 {_f(cl['p99'])}  "
         f"max {_f(cl['max'])}   update() alone median {_f(up['p50'])} -> {_ratio(r.get('command_latency_p50_over_update_p50'))}",
+        f"  of which in the interface's send (us): median {_f(t['command_send_us']['p50'])}; canarm's own part: "
+        f"median {_f(t['command_own_us']['p50'])}  p99 {_f(t['command_own_us']['p99'])}; all sends of a cycle: "
+        f"median {_f(t['send_us']['p50'])}",
         f"controller cycle, last TPDO1 in -> cycle done (us): median {_f(comp['p50'])}  p99 {_f(comp['p99'])}  "
         f"max {_f(comp['max'])}",
         f"SYNC jitter seen by the drive (us): p50 {_f(sj['p50'], '.2f')}  p99 {_f(sj['p99'], '.2f')}  "
@@ -330,6 +345,9 @@ def markdown(report: dict[str, Any]) -> str:
         _stat_row("round trip SYNC → last TPDO1", t["rtt_us"], fl["echo_rtt_us"], ".1f"),
         _stat_row("echo floor: one frame out and back", fl["echo_rtt_us"], None, ".1f"),
         _stat_row("command latency: last TPDO1 in → last RPDO1 out", t["command_latency_us"], None, ".1f"),
+        _stat_row("… of it inside the interface's send (the RPDOs)", t["command_send_us"], None, ".1f"),
+        _stat_row("… canarm's own part (command latency − its sends)", t["command_own_us"], None, ".1f"),
+        _stat_row("send calls of a cycle (SYNC, RPDOs, all)", t["send_us"], None, ".1f"),
         _stat_row("update() alone (the control law)", t["update_us"], None, ".1f"),
         _stat_row("cycle: last TPDO1 in → cycle done (records included)", t["compute_us"], None, ".1f"),
         "",
