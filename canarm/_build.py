@@ -21,10 +21,14 @@ CFLAGS = ["-ffp-contract=off"]
 
 
 def _typed_modules() -> frozenset[str]:
-    # canarm.compiled imports nothing but importlib: safe at build time
-    from canarm.compiled import TYPED_MODULES
+    """`canarm.compiled.TYPED_MODULES`, read from its file: setuptools loads this module by path,
+    and canarm itself is not importable in an isolated build (compiled.py imports only importlib)."""
+    import importlib.util
 
-    return frozenset(TYPED_MODULES)
+    spec = importlib.util.spec_from_file_location("_canarm_compiled", os.path.join(os.path.dirname(__file__), "compiled.py"))
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return frozenset(module.TYPED_MODULES)
 
 
 class BuildExt(build_ext):
