@@ -189,6 +189,19 @@ def identify_cpu_s(s: scn.Scenario, repeats: int) -> float | None:
             run_identification(str(Path(d) / "bus.log"), s, None)
             times.append(time.process_time() - t0)
     return statistics.median(times) / s.timing.duration_s * 60.0
+#: The joints scaling row: a packaged scenario per number of joints (no 7-joint arm is packaged).
+SCALING = ((2, "paper"), (6, "ur5-payload"))
+
+
+def joints_scaling(seconds: float, repeats: int) -> list[dict[str, Any]]:
+    """Lockstep cycle cost (all outputs, the loop's time) against the number of joints: each of
+    `SCALING` run ``seconds`` long, the median of ``repeats``."""
+    out = []
+    for n, name in SCALING:
+        s = scn.load(name, [f"timing.duration_s={seconds:g}"])
+        sp = _speed(s, [_lockstep_once(s, with_outputs=True) for _ in range(repeats)])
+        out.append({"joints": n, "scenario": name, **sp})
+    return out
 
 
 def run(args: Any) -> int:
@@ -215,6 +228,8 @@ def run(args: Any) -> int:
     floor_us = statistics.median(python_can_floor(20_000, s.bus.tpdo2_every, n_nodes) for _ in range(repeats))
     analyze_frames, analyze_us = analyze_cpu_us_per_frame(s, repeats)
     identify_s = identify_cpu_s(s, repeats)
+    arms_s = getattr(args, "arms_seconds", 10.0)
+    scaling = joints_scaling(arms_s, repeats) if paper and arms_s > 0 else []
     results = {
         "build": build,
         "lockstep": full,
@@ -226,21 +241,22 @@ def run(args: Any) -> int:
         "controller_compute_us": compute,
         "analyze_us_per_frame": analyze_us,
         "identify_cpu_s_per_60s": identify_s,
+        "joints_scaling": scaling,
     }
     sim = f"{full['simulated_s']:g} s"
-    target = "; target >= 25x" if paper else "; target >= 3x" if s.name == "ur5-payload" else ""
+    target = "; target >= 25x" if paper else "; target >= 8x" if s.name == "ur5-payload" else ""
     rows = [
         ("lockstep speed, all outputs (canarm run)", f"{full['speed_factor']:.1f}x real time",
          f"loop {full['wall_s_median']:.2f} s for {sim}{target}; then report.json and PNGs "
          f"{full['after_loop_s_median']:.2f} s"),
         ("canarm run, whole process", f"{process['wall_s_median']:.2f} s wall",
-         f"python -m canarm.cli run, interpreter start to exit{'; target <= 2.0 s' if paper else ''}"),
+         f"python -m canarm.cli run, interpreter start to exit{'; target <= 2.5 s' if paper else ''}"),
         ("lockstep speed, no outputs", f"{bare['speed_factor']:.1f}x real time",
          f"loop {bare['wall_s_median']:.2f} s; outputs cost {outputs_cost:.2f}x (set-up to last output)"
          + ("; target <= 1.25x" if paper else "")),
         ("lockstep cycle", f"{full['cycle_us']:.1f} us",
-         f"{cycle_over_update:.2f}x the controller's update{' (target <= 4x)' if paper else ''}, "
-         f"{full['cycle_us'] / floor_us:.2f}x the python-can floor"),
+         f"{full['cycle_us'] / floor_us:.2f}x the python-can floor{' (target <= 1.0x)' if paper else ''}, "
+         f"{cycle_over_update:.2f}x the controller's update"),
         ("python-can virtual-bus floor", f"{floor_us:.1f} us/cycle",
          f"{floor_us / full['cycle_us']:.0%} of a lockstep cycle"),
         ("controller compute per cycle", f"{compute['median_us']:.1f} us median",
@@ -252,6 +268,15 @@ def run(args: Any) -> int:
          "CPU, per 60 s simulated (target <= 5 s)" if identify_s is not None else
          "the run is shorter than one period of its trajectory"),
     ]
+    by_n = {r["joints"]: r for r in scaling}
+    if 6 in by_n:
+        u = by_n[6]
+        rows.append(("ur5-payload lockstep, all outputs", f"{u['speed_factor']:.1f}x real time",
+                     f"loop {u['wall_s_median']:.2f} s for {u['simulated_s']:g} s; target >= 8x"))
+    if scaling:
+        rows.append(("lockstep cycle by joints", " / ".join(f"{r['cycle_us']:.0f}" for r in scaling) + " us",
+                     ", ".join(f"{r['joints']} joints ({r['scenario']})" for r in scaling)
+                     + f", {arms_s:g} s each, all outputs; 7 joints: no 7-joint arm is packaged"))
     if getattr(args, "realtime", True):
         from .hil.bench import realtime_figures
 

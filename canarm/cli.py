@@ -280,6 +280,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime-seconds", type=float, default=10.0, metavar="S",
                    help="length of each real-time run and of each rate tried (default 10)")
     p.add_argument("--load", action="store_true", help="the real-time figures again under a CPU hog on the other core")
+    p.add_argument("--arms-seconds", type=float, default=10.0, metavar="S",
+                   help="length of each run of the joints scaling row (paper: 2 joints, ur5-payload: 6); 0 skips it "
+                        "(default 10)")
     p.set_defaults(func=cmd_bench)
     return parser
 
