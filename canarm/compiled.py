@@ -1,15 +1,20 @@
-"""The lockstep hot path, compiled: which modules `pip install .` compiles with Cython, and
-which of them this process runs compiled.
+"""The lockstep hot path, compiled: which modules `pip install .` compiles with Cython, which of
+them are typed, and which of them this process runs compiled.
 
 A lockstep cycle is some 6 000 Python bytecodes spread over the drives' firmware, the master,
 the control law and the frames (``benchmarks/cycle_profile.py``); no one function dominates, so
-making the cycle fast means running those modules as C.  They are compiled as they are written
-(plain Python, type annotations ignored: ``annotation_typing=False``), so the compiled and the
-pure-Python modules compute the same floats and write the same bytes (a test compares an
-installed, compiled canarm with the source tree).  A machine without a C compiler or Python's
-headers gets the pure-Python modules: the build skips the extensions with a warning
-(`canarm._build`).  An editable install (``pip install -e``) never compiles, so that an edit
-takes effect.  ``CANARM_PURE_PYTHON=1`` at install time skips compiling too.
+making the cycle fast means running those modules as C.  Most are compiled as they are written
+(plain Python, type annotations ignored: ``annotation_typing=False``).  The typed cycle
+(`TYPED_MODULES`) is written in Cython's pure-Python mode -- ``cython.cclass`` with typed
+attributes, typed locals, ``cython.cfunc`` helpers on C doubles, libm's ``sin``/``cos``/``tanh``
+where compiled and ``math``'s where not -- and compiled with its annotations as C types.  Every
+module is compiled with ``-ffp-contract=off`` (no fused multiply-add), so the compiled and the
+pure-Python modules compute the same doubles and write the same bytes:
+``tests/test_compiled.py`` builds this checkout's compiled twin and runs every packaged scenario
+in both builds.  A machine without a C compiler or Python's headers gets the pure-Python modules:
+the build skips the extensions with a warning (`canarm._build`).  An editable install
+(``pip install -e``) never compiles, so that an edit takes effect.  ``CANARM_PURE_PYTHON=1`` at
+install time skips compiling too.
 """
 
 from __future__ import annotations
