@@ -114,3 +114,23 @@ def test_the_pure_and_the_compiled_build_write_the_same_bytes_for_every_packaged
             a, b = tmp_path / "compiled" / n.replace("/", "_") / f, tmp_path / "pure" / n.replace("/", "_") / f
             assert a.stat().st_size > 0, f"{n}: no {f}"
             assert filecmp.cmp(a, b, shallow=False), f"{n}: {f} of the compiled build differs from the pure one"
+
+
+def test_the_typed_modules_run_without_cython_installed(tmp_path: Path) -> None:
+    """Where Cython is not installed (a pure install once built), ``dynamics._cython`` stands in
+    for it, and the typed modules write the bytes they write with Cython's own shadow module."""
+    code = ("import sys; sys.modules['cython'] = None; sys.path.insert(0, sys.argv[1]); "
+            "from pathlib import Path; from canarm import scenario as s; import dynamics.models as m; "
+            "from canarm.run.lockstep import run_lockstep; "
+            "assert m.cython.__name__ == 'dynamics._cython', m.cython; "
+            "r = run_lockstep(s.load('paper', ['timing.duration_s=0.5']), Path(sys.argv[2])); "
+            "sys.exit(r.status != 'completed')")
+    (tmp_path / "shim").mkdir()
+    done = subprocess.run([sys.executable, "-I", "-c", code, str(ROOT), str(tmp_path / "shim")], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (tmp_path / "here").mkdir()
+    assert run_lockstep(scn.load(str(ROOT / "scenarios" / "paper.yaml"), ["timing.duration_s=0.5"]),
+                        tmp_path / "here").status == "completed"
+    for name in ("trace.csv", "bus.log"):
+        assert filecmp.cmp(tmp_path / "shim" / name, tmp_path / "here" / name, shallow=False), name
