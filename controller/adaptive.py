@@ -44,11 +44,6 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-try:
-    import cython
-except ModuleNotFoundError:  # interpreted, without Cython installed
-    from dynamics import _cython as cython  # type: ignore[no-redef]
-
 from dynamics.inertia import is_consistent, project_consistent
 from dynamics.linalg import NotPositiveDefiniteError, mat_t_vec, solve_spd
 from dynamics.models import ArmModel, Vector
@@ -171,36 +166,11 @@ class Adaptation:
         _refuse(self.violation(model, initial))
 
 
-@cython.locals(n=cython.Py_ssize_t, i=cython.Py_ssize_t, d=cython.double, x=cython.double)
-def _difference(a: Sequence[float], b: Sequence[float]) -> list:
-    """``[a_i - b_i]`` over the shorter of the two (C doubles where compiled)."""
-    n = min(len(a), len(b))
-    out = []
-    for i in range(n):
-        d = a[i]
-        x = b[i]
-        out.append(d - x)
-    return out
-
-
-@cython.locals(n=cython.Py_ssize_t, i=cython.Py_ssize_t, a=cython.double, v=cython.double, pv=cython.double,
-               inv_t=cython.double, k=cython.double)
-def _low_passed_difference(accel: Sequence[float], velocity: Sequence[float], prev: Sequence[float], inv_t: float,
-                           k: float) -> list:
-    """One step of the acceleration estimate: a + k ((v - v_prev) / T - a), joint by joint."""
-    n = min(len(accel), len(velocity), len(prev))
-    out = []
-    for i in range(n):
-        a = accel[i]
-        v = velocity[i]
-        pv = prev[i]
-        out.append(a + k * ((v - pv) * inv_t - a))
-    return out
-
-
 def servo_errors(desired: Desired, q: Sequence[float], qd: Sequence[float]) -> tuple[Vector, Vector]:
     """E = theta_d - theta and its derivative (5)."""
-    return _difference(desired.position, q), _difference(desired.velocity, qd)
+    e = [d - x for d, x in zip(desired.position, q)]
+    ed = [d - x for d, x in zip(desired.velocity, qd)]
+    return e, ed
 
 
 def computed_torque(
@@ -209,24 +179,11 @@ def computed_torque(
 ) -> Vector:
     """Control law (3)-(4) with the estimates p: tau = M^ qdd* + Q^, the model's inverse
     dynamics at qdd* = qdd_d + Kv E' + Kp E under the estimated parameters."""
-    return model.inverse_dynamics(p, q, qd, _servo_acceleration(desired.acceleration, gains.kv, ed, gains.kp, e))
-
-
-@cython.locals(n=cython.Py_ssize_t, i=cython.Py_ssize_t, a=cython.double, kv=cython.double, edj=cython.double,
-               kp=cython.double, ej=cython.double)
-def _servo_acceleration(acc: Sequence[float], kvs: Sequence[float], ed: Sequence[float], kps: Sequence[float],
-                        e: Sequence[float]) -> list:
-    """qdd* = qdd_d + Kv E' + Kp E, joint by joint (4)."""
-    n = min(len(acc), len(kvs), len(ed), len(kps), len(e))
-    out = []
-    for i in range(n):
-        a = acc[i]
-        kv = kvs[i]
-        edj = ed[i]
-        kp = kps[i]
-        ej = e[i]
-        out.append(a + kv * edj + kp * ej)
-    return out
+    qdd_star = [
+        a + kv * edj + kp * ej
+        for a, kv, edj, kp, ej in zip(desired.acceleration, gains.kv, ed, gains.kp, e)
+    ]
+    return model.inverse_dynamics(p, q, qd, qdd_star)
 
 
 def update_law(
@@ -387,8 +344,9 @@ class AdaptiveComputedTorque:
         self._gap = 0
         if prev is None:
             return self._accel
-        self._accel = _low_passed_difference(self._accel, velocity, prev, 1.0 / (self.period_s * periods),
-                                             self._lp_gain)
+        inv_t = 1.0 / (self.period_s * periods)
+        k = self._lp_gain
+        self._accel = [a + k * ((v - pv) * inv_t - a) for a, v, pv in zip(self._accel, velocity, prev)]
         return self._accel
 
     def skip(self, periods: int) -> None:
