@@ -29,6 +29,7 @@ from canarm.run.lockstep import run_lockstep
 ROOMS: list[tuple[str, str, str]] = [
     ("plant: the arm's RK4", "dynamics/", "rk4"),
     ("plant: the arm's RK4", "dynamics/", "forward_dynamics"),
+    ("plant: the arm's RK4", "dynamics/models.py", "_acc"),  # rk4's acceleration (a C function compiled)
     ("plant: the arm's RK4", "firmware_sim/plant.py", ""),
     ("control law: update, its model and trajectory", "controller/adaptive.py", ""),
     ("control law: update, its model and trajectory", "controller/trajectory.py", ""),
