@@ -391,6 +391,17 @@ class AdaptiveComputedTorque:
             self._z, self._zd, self.correction = [0.0] * len(z), [0.0] * len(z), [0.0] * len(z)
             self.filter_active = False
 
+    def _saturation_step(self, q, adapt: bool) -> bool:
+        """The clamp policies' part of a cycle, the same for both arm paths: keep q for the
+        correction's M̂, step the correction filter while it runs, and under ``freeze`` say
+        whether this update adapts."""
+        self._q_last = q
+        if self.filter_active:
+            self._step_filter()
+        elif self.saturation == "freeze" and adapt and self._frozen():
+            return False
+        return adapt
+
     def _frozen(self) -> bool:
         """``freeze``: this update measures the period of a clamped command (cycle k - 2), or
         is the one after it (k - 3)."""
@@ -419,13 +430,8 @@ class AdaptiveComputedTorque:
         p = self.estimates
         n_reset = 0
         ad = self.adaptation
-        policy = self.saturation
-        if policy != "through":
-            self._q_last = q
-            if self.filter_active:
-                self._step_filter()
-            elif policy == "freeze" and adapt and self._frozen():
-                adapt = False
+        if self.saturation != "through":
+            adapt = self._saturation_step(q, adapt)
         if ad.enabled and adapt:
             e1 = [edj + a * ej for edj, a, ej in zip(ed, self.gains.alpha, e)]
             if self.filter_active:
@@ -483,13 +489,8 @@ class AdaptiveComputedTorque:
         n_reset = 0
         ad = self.adaptation
         model = self.model
-        policy = self.saturation
-        if policy != "through":
-            self._q_last = q
-            if self.filter_active:
-                self._step_filter()
-            elif policy == "freeze" and adapt and self._frozen():
-                adapt = False
+        if self.saturation != "through":
+            adapt = self._saturation_step(q, adapt)
         if ad.enabled and adapt:
             w = model.regressor(q, qd, qdd)
             e1 = ed + self._alpha * e
