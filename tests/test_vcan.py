@@ -457,7 +457,9 @@ def test_commissioning_a_vendor_drive_over_socketcan_is_captured_and_decoded(vca
     if capture is None and os.environ.get("CANARM_VCAN_REQUIRED") == "1":
         pytest.fail("CANARM_VCAN_REQUIRED=1 but CANARM_CANDUMP is not set", pytrace=False)
     scenario = tmp_path / "geared.yaml"
-    scenario.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": list(NODES)}, "drives": {"default": {
+    # 0x6076 = 640 mNm: the largest torque limit its i16 per mille carries is 20.97 N·m (300 is refused)
+    scenario.write_text(yaml.safe_dump({"name": "geared", "bus": {"nodes": list(NODES)},
+                                        "drive": {"max_torque_Nm": 20}, "drives": {"default": {
         "eds": str(GEARED_EDS), "heartbeat_consumer_ms": 300, "sdo_timeout_ms": 2000, "sdo_retries": 3,
         "tpdo": {1: {"mapping": [[0x6064, 0, 32], [0x606C, 0, 32]]},
                  2: {"mapping": [[0x6041, 0, 16], [0x6077, 0, 16]], "transmission": 20}}}}}))
